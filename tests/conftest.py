@@ -1,0 +1,18 @@
+import pytest
+
+from plant_sim.bench_file import DEFAULT_BENCH, MATCHED_VALVE_BENCH, load_bench
+
+
+@pytest.fixture(scope="session")
+def bench():
+    return load_bench(DEFAULT_BENCH)
+
+
+@pytest.fixture(scope="session")
+def matched_bench():
+    return load_bench(MATCHED_VALVE_BENCH)
+
+
+@pytest.fixture(scope="session")
+def no_load_bench(bench):
+    return bench.replace(k_s=0.0, b_p=0.0)
