@@ -86,7 +86,7 @@ class BenchParameters:
     v_b0: float  # rod-side chamber volume at x_p = 0 [m^3]
     mass: float  # M_tot [kg]
     beta: float  # bulk modulus [Pa]
-    beta_knee: float  # 0: constant beta; else beta(p) = beta (1 - exp(-p/knee)) [Pa]
+    beta_knee: float  # 0: constant beta; else beta(p) = beta (1 - 0.99 exp(-p/knee)) [Pa]
     p_cavitation: float  # absolute pressure floor [Pa]
     p_s: float  # supply pressure [Pa]
     p_t: float  # tank pressure [Pa]

@@ -137,6 +137,13 @@ def make_derivatives(c: Constants, ops=SCALAR) -> Callable:
     w2, two_zw, slew = c.omega_v**2, 2.0 * c.zeta_v * c.omega_v, c.slew_rate
     k_s, b_p, x_max = c.k_s, c.b_p, c.half_stroke
     varying_beta = c.pressure_dependent_beta
+    if varying_beta:
+        # beta(p) = beta (1 - 0.99 exp(-p / knee)); a member of a batch with knee = 0 keeps a
+        # constant beta (its air fraction is 0), without dividing by its zero knee.
+        air = 0.99 * (np.asarray(knee) > 0.0)
+        inv_knee = np.divide(1.0, knee, out=np.zeros_like(air), where=air > 0.0)
+        if np.ndim(knee) == 0:
+            air, inv_knee = float(air), float(inv_knee)
     select = ops.select
 
     def derivatives(s: State, u_v, p_s, f_in) -> State:
@@ -153,8 +160,8 @@ def make_derivatives(c: Constants, ops=SCALAR) -> Callable:
         a_p = select(((x_p >= x_max) & (a_p > 0.0)) | ((x_p <= -x_max) & (a_p < 0.0)), 0.0, a_p)
         # Chambers, eqs 4.19-4.20.
         if varying_beta:
-            beta_a = beta * (1.0 - 0.99 * ops.exp(-p_a / knee))
-            beta_b = beta * (1.0 - 0.99 * ops.exp(-p_b / knee))
+            beta_a = beta * (1.0 - air * ops.exp(-p_a * inv_knee))
+            beta_b = beta * (1.0 - air * ops.exp(-p_b * inv_knee))
         else:
             beta_a = beta_b = beta
         dp_a = beta_a / (v_a0 - x_p * area_a) * (q_a - q_le + v_p * area_a)
@@ -188,28 +195,44 @@ def make_constraints(c: Constants, ops=SCALAR) -> Callable:
 
 
 def make_stiffness(c: Constants, ops=SCALAR) -> Callable:
-    """Build lam(state, u_v, p_s) -> an upper estimate of the largest eigenvalue magnitude [1/s].
+    """Build lam(state, u_v, p_s, dt=0, rate=None) -> an upper estimate of the largest |eigenvalue| [1/s].
 
     Mechanical: viscous + tanh-friction slope at v = 0 over the mass; valve: 2 zeta omega;
     chambers: beta / V times the orifice slope at the smaller of the two possible pressure drops.
+    Given the period dt and ``rate`` (the state derivative at ``state``), the estimate looks one
+    period ahead: each drop is first reduced by what the chamber's pressure rate can take off it
+    within dt, and when the piston reaches an end stop within dt, by the rate the piston's
+    displacement flow would leave unbalanced once it stops. Without the look-ahead a chamber
+    whose pressure runs onto p_S or p_T inside the period (right after an end-stop impact) is
+    stepped with the gentle slope of the period's starting drop and locks into a spurious RK4
+    cycle (it held p_B at 4.4 bar instead of p_T at the stop).
     """
     mech = (c.b_v + c.f_s / c.gamma + c.b_p) / c.mass
     valve = 2.0 * c.zeta_v * c.omega_v
     fixed = ops.maximum(mech, valve)
     lam_slope = 1.0 / math.sqrt(c.dp_laminar)
-    abs_, minimum, maximum, sqrt = ops.abs, ops.minimum, ops.maximum, ops.sqrt
+    x_max, area_a, area_b, p_t, beta = c.half_stroke, c.area_a, c.area_b, c.p_t, c.beta
+    abs_, minimum, maximum, sqrt, select = ops.abs, ops.minimum, ops.maximum, ops.sqrt, ops.select
 
-    def slope(dp_a, dp_b):
-        dp = maximum(minimum(abs_(dp_a), abs_(dp_b)), c.dp_laminar)
-        return ops.select(dp > c.dp_laminar, 0.5 / sqrt(dp), lam_slope)
+    def slope(drop):
+        dp = maximum(drop, c.dp_laminar)
+        return select(dp > c.dp_laminar, 0.5 / sqrt(dp), lam_slope)
 
-    def stiffness(s: State, u_v, p_s):
-        x_v, _, x_p, _, p_a, p_b = s
+    def stiffness(s: State, u_v, p_s, dt: float = 0.0, rate: State | None = None):
+        x_v, _, x_p, v_p, p_a, p_b = s
         opening = maximum(abs_(x_v), minimum(abs_(u_v), 1.0))
-        v_a = c.v_a0 - x_p * c.area_a
-        v_b = c.v_b0 + x_p * c.area_b
-        lam_a = c.beta / v_a * (c.k_v * opening * slope(p_s - p_a, p_a - c.p_t) + c.c_le)
-        lam_b = c.beta / v_b * (c.k_vb * opening * slope(p_b - c.p_t, p_s - p_b) + c.c_le)
+        v_a = c.v_a0 - x_p * area_a
+        v_b = c.v_b0 + x_p * area_b
+        drop_a = minimum(abs_(p_s - p_a), abs_(p_a - p_t))
+        drop_b = minimum(abs_(p_b - p_t), abs_(p_s - p_b))
+        if rate is not None:
+            x_next = x_p + v_p * dt
+            stops = (x_next >= x_max) | (x_next <= -x_max)
+            piston = select(stops, abs_(v_p) * beta, 0.0)
+            drop_a = drop_a - dt * (abs_(rate[4]) + piston * area_a / v_a)
+            drop_b = drop_b - dt * (abs_(rate[5]) + piston * area_b / v_b)
+        lam_a = beta / v_a * (c.k_v * opening * slope(drop_a) + c.c_le)
+        lam_b = beta / v_b * (c.k_vb * opening * slope(drop_b) + c.c_le)
         return ops.largest(maximum(fixed, maximum(lam_a, lam_b)))
 
     return stiffness
@@ -227,11 +250,12 @@ def make_period_step(c: Constants, ops=SCALAR) -> Callable:
     Why RK4 with state-chosen sub-steps: the model is stiff only locally (the orifice slope near
     dp = 0, small volumes near the end stops, the tanh friction at v = 0). With the laminar orifice
     region the Jacobian is bounded, so an explicit method is stable once h |lambda| < 2.5. The
-    sub-step count per period is computed from the state at the period's start (a pure function
-    of the state: deterministic), usually 2 (h = 0.5 ms at 1 kHz) and more only where the model is
-    stiff. Fourth-order accuracy at that step is far better than a first- or second-order implicit
-    method at the same cost, and a pure-Python Newton iteration on six states costs more per step
-    than the 2-4 explicit sub-steps it would save. The hard limits (spool travel, end stops,
+    sub-step count per period is computed from the state at the period's start and its
+    derivative, looking one period ahead (a pure function of the state: deterministic), usually
+    2 (h = 0.5 ms at 1 kHz) and more only where the model is stiff (``MODEL.md``). Fourth-order
+    accuracy at that step is far better than a first- or second-order implicit method at the
+    same cost, and a pure-Python Newton iteration on six states costs more per step than the 2-4
+    explicit sub-steps it would save. The hard limits (spool travel, end stops,
     cavitation) are projections after each sub-step.
     """
     f = make_derivatives(c, ops)
@@ -239,12 +263,14 @@ def make_period_step(c: Constants, ops=SCALAR) -> Callable:
     stiffness = make_stiffness(c, ops)
 
     def step(s: State, u_v, p_s, f_in, dt: float) -> State:
-        n = substeps_for(stiffness(s, u_v, p_s), dt)
+        k1 = f(s, u_v, p_s, f_in)  # the first stage, and the pressure rates for the look-ahead
+        n = substeps_for(stiffness(s, u_v, p_s, dt, k1), dt)
         h = dt / n
         h2, h6 = 0.5 * h, h / 6.0
-        for _ in range(n):
+        for i in range(n):
             x0, x1, x2, x3, x4, x5 = s
-            k1 = f(s, u_v, p_s, f_in)
+            if i:
+                k1 = f(s, u_v, p_s, f_in)
             k2 = f((x0 + h2 * k1[0], x1 + h2 * k1[1], x2 + h2 * k1[2], x3 + h2 * k1[3],
                     x4 + h2 * k1[4], x5 + h2 * k1[5]), u_v, p_s, f_in)
             k3 = f((x0 + h2 * k2[0], x1 + h2 * k2[1], x2 + h2 * k2[2], x3 + h2 * k2[3],

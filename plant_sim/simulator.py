@@ -72,11 +72,18 @@ class PlantSimulator:
         return self.k * self.dt
 
     def step(self, u_v: float, *, p_s: float | None = None, f_ext: float = 0.0) -> PlantSample:
-        """Hold u_v (clamped to +-1; NaN counts as 0, a dead valve driver) for one period dt."""
+        """Hold u_v (clamped to +-1; NaN counts as 0, a dead valve driver) for one period dt.
+
+        A non-finite supply pressure or external force is refused (ValueError), state untouched.
+        """
         u_v = 0.0 if u_v != u_v else min(max(float(u_v), -1.0), 1.0)
+        p_s = self.bench.p_s if p_s is None else float(p_s)
+        f_ext = float(f_ext)
+        if not (math.isfinite(p_s) and math.isfinite(f_ext)):
+            raise ValueError(f"plant inputs must be finite: p_s={p_s!r} Pa, f_ext={f_ext!r} N")
         self._u_v = u_v
-        self._p_s = self.bench.p_s if p_s is None else float(p_s)
-        self._f_in = float(f_ext)
+        self._p_s = p_s
+        self._f_in = f_ext
         self.state = self._step(self.state, u_v, self._p_s, self._f_in, self.dt)
         self.k += 1
         return self.sample()
@@ -121,10 +128,16 @@ class BatchPlant:
         return len(self.benches)
 
     def step(self, u_v, *, p_s=None, f_ext=0.0) -> State:
-        """Advance all members by dt; u_v, p_s, f_ext are scalars or length-N vectors."""
+        """Advance all members by dt; u_v, p_s, f_ext are scalars or length-N vectors.
+
+        NaN valve signals count as 0; a non-finite p_s or f_ext is refused (ValueError).
+        """
         u_v = np.clip(np.nan_to_num(np.asarray(u_v, dtype=float), nan=0.0), -1.0, 1.0)
         p_s = self._p_s if p_s is None else np.asarray(p_s, dtype=float)
-        self.state = self._step(self.state, u_v, p_s, np.asarray(f_ext, dtype=float), self.dt)
+        f_ext = np.asarray(f_ext, dtype=float)
+        if not (np.all(np.isfinite(p_s)) and np.all(np.isfinite(f_ext))):
+            raise ValueError("plant inputs must be finite: a supply pressure or external force is not")
+        self.state = self._step(self.state, u_v, p_s, f_ext, self.dt)
         self.k += 1
         return self.state
 
