@@ -1,0 +1,472 @@
+"""BenchCodec: every frame of the bench encoded and decoded through cantools, E2E protected.
+
+SI values at the API (Pa, m, m/s, N, normalised u_v and x_v); the DBC's scaling and units
+(bar, mm, kN, %, V) do the conversion, cantools packs every bit, and ``autosar-e2e`` computes
+and checks the profile-1 CRC. Encoding is strict: a value outside the DBC's range, not finite or
+not in a value table raises :class:`EncodeError` naming the signal, and consumes no counter.
+Decoding checks, in order: identifier, length, CRC (with the frame's data ID), signal ranges,
+alive counter; the first failure raises a :class:`FrameError` subclass and leaves the counter
+state untouched (except a 'skipped' counter, which resynchronises).
+
+One codec per process and direction of use: its sender counters advance per encoded frame, its
+receiver state tracks the last counter per frame id. :meth:`BenchCodec.quantise` and friends
+encode and decode without touching either, so an in-process run can see exactly what the bus
+carries.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+import operator
+from dataclasses import dataclass
+
+import can
+import cantools
+
+from dbc import e2e_protection as e2e
+from dbc.database import load_database
+from dbc.errors import (
+    E2ECrcError,
+    EncodeError,
+    FrameLengthError,
+    SignalRangeError,
+    UnexpectedFrameError,
+    UnknownFrameError,
+)
+from dbc.frames import (
+    BenchCommand,
+    BenchReference,
+    ControllerStatus,
+    SensorForce,
+    SensorHydraulic,
+    SensorMotion,
+    TransducerSample,
+    ValveCommand,
+)
+from dbc.units import Unit, unit_of
+
+# Field kinds: how a dataclass field maps to its signal.
+SI = "si"  # float, SI <-> DBC unit, range-checked
+BOOL = "bool"  # 1-bit flag
+CHOICE = "choice"  # str, a name of the signal's value table
+INT = "int"  # integer count, range-checked
+INDEX = "index"  # integer taken modulo 2**length (sample indices)
+
+# frame type -> (DBC message, ((field, signal, kind), ...)). Every non-E2E signal appears once.
+LAYOUTS = {
+    ValveCommand: ("ValveCommand", (
+        ("u_v", "ValveVoltage", SI),
+        ("enable", "ValveEnable", BOOL),
+        ("sample_index", "SampleIndexEcho", INDEX),
+    )),
+    SensorHydraulic: ("SensorHydraulic", (
+        ("sample_index_low", "SampleIndexLow", INDEX),
+        ("p_a", "PressureA", SI),
+        ("p_b", "PressureB", SI),
+        ("p_s", "PressureSupply", SI),
+    )),
+    SensorMotion: ("SensorMotion", (
+        ("sample_index_low", "SampleIndexLow", INDEX),
+        ("x_p", "PistonPosition", SI),
+        ("v_p", "PistonVelocity", SI),
+        ("x_v", "SpoolPosition", SI),
+    )),
+    SensorForce: ("SensorForce", (
+        ("sample_index", "SampleIndex", INDEX),
+        ("f_cell", "CellForce", SI),
+        ("p_t", "PressureTank", SI),
+    )),
+    ControllerStatus: ("ControllerStatus", (
+        ("state", "ControllerState", CHOICE),
+        ("law", "ActiveLaw", CHOICE),
+        ("switch", "ActiveSwitch", CHOICE),
+        ("feedback", "ActiveFeedback", CHOICE),
+        ("saturated", "Saturated", BOOL),
+        ("branch", "CompensatorBranch", INT),
+        ("fault_code", "FaultCode", INT),
+        ("error", "ForceError", SI),
+        ("f_ref", "ForceReference", SI),
+    )),
+    BenchCommand: ("BenchCommand", (
+        ("enable", "Enable", BOOL),
+        ("reset_fault", "ResetFault", BOOL),
+        ("law", "ControllerLaw", CHOICE),
+        ("switch", "ControllerSwitch", CHOICE),
+        ("feedback", "ControllerFeedback", CHOICE),
+        ("reference_mode", "ReferenceMode", CHOICE),
+        ("scenario_id", "ScenarioId", INT),
+        ("cycles", "ReferenceCycles", SI),
+        ("ramp_time", "ReferenceRampTime", SI),
+    )),
+    BenchReference: ("BenchReference", (
+        ("amplitude", "ReferenceAmplitude", SI),
+        ("frequency", "ReferenceFrequency", SI),
+        ("offset", "ReferenceOffset", SI),
+    )),
+}
+
+# TransducerSample field -> the sensor frame type that carries it.
+SENSOR_FIELDS = {
+    "p_a": SensorHydraulic, "p_b": SensorHydraulic, "p_s": SensorHydraulic,
+    "x_p": SensorMotion, "v_p": SensorMotion, "x_v": SensorMotion,
+    "f_cell": SensorForce, "p_t": SensorForce,
+}
+
+
+@dataclass(frozen=True, slots=True)
+class _Field:
+    name: str
+    signal: cantools.database.can.Signal
+    kind: str
+    unit: Unit
+
+    @property
+    def tolerance(self) -> float:
+        """Slack on the DBC bounds, as cantools' strict check allows (1e-6 of a step)."""
+        return abs(self.signal.conversion.scale) * 1e-6
+
+
+@dataclass(frozen=True, slots=True)
+class _Frame:
+    type: type
+    message: cantools.database.can.Message
+    data_id: int
+    fields: tuple[_Field, ...]
+
+    @property
+    def name(self) -> str:
+        return self.message.name
+
+
+class BenchCodec:
+    """Encode/decode of the bench's frames; see the module docstring.
+
+    ``max_lost_frames``: frames of one id that may be lost between two received ones before the
+    receiver raises ``E2ECounterError(kind='skipped')`` (default 2: the firmware's 3-period
+    sensor timeout then decides).
+    """
+
+    def __init__(self, *, database: cantools.database.can.Database | None = None,
+                 max_lost_frames: int = 2):
+        self.database = load_database() if database is None else database
+        self._frames = {t: _build_frame(self.database, t, name, layout)
+                        for t, (name, layout) in LAYOUTS.items()}
+        self._by_id = {f.message.frame_id: f for f in self._frames.values()}
+        data_ids = [f.data_id for f in self._frames.values()]
+        if len(set(data_ids)) != len(data_ids):
+            raise ValueError(f"DBC: E2E data IDs are not unique: {data_ids}")
+        self._tx_counter = {frame_id: 0 for frame_id in self._by_id}
+        self._rx_counters = e2e.CounterCheck(max_lost=max_lost_frames)
+
+    # -- identification ------------------------------------------------------------------------
+    def frame_id(self, frame_type: type) -> int:
+        """The CAN identifier of a frame type (e.g. ``codec.frame_id(ValveCommand)``)."""
+        return self._frames[frame_type].message.frame_id
+
+    def frame_name(self, frame_id: int) -> str:
+        """The DBC name of a frame id ('0x123' if not in the DBC)."""
+        frame = self._by_id.get(frame_id)
+        return frame.name if frame else f"0x{frame_id:03X}"
+
+    def cycle_time_s(self, frame_type: type) -> float:
+        """The frame's nominal cycle time from the DBC's GenMsgCycleTime [s]."""
+        return self._frames[frame_type].message.cycle_time / 1000.0
+
+    def data_id(self, frame_type: type) -> int:
+        """The frame's E2E data ID (DBC attribute E2EDataID)."""
+        return self._frames[frame_type].data_id
+
+    # -- sending ---------------------------------------------------------------------------------
+    def encode(self, value) -> can.Message:
+        """One frame value -> its E2E-protected CAN message; advances that frame's counter."""
+        frame = self._frame_of(value)
+        signals = _signal_values(frame, value)
+        return self._protected_message(frame, signals)
+
+    def encode_valve_command(self, command: ValveCommand) -> can.Message:
+        return self.encode(command)
+
+    def encode_controller_status(self, status: ControllerStatus) -> can.Message:
+        return self.encode(status)
+
+    def encode_bench_command(self, command: BenchCommand) -> can.Message:
+        return self.encode(command)
+
+    def encode_bench_reference(self, reference: BenchReference) -> can.Message:
+        return self.encode(reference)
+
+    def encode_sensors(self, sample: TransducerSample, *, saturate: bool = False
+                       ) -> tuple[can.Message, can.Message, can.Message]:
+        """A transducer sample -> (SensorHydraulic, SensorMotion, SensorForce), in send order.
+
+        ``saturate=True`` clips each reading to its DBC range first, as a transducer at the end
+        of its range reads; otherwise an out-of-range value raises EncodeError. All three frames
+        are checked before any counter advances.
+        """
+        if saturate:
+            sample = self.saturate_sensors(sample)
+        parts = _sensor_frames(sample)
+        checked = [(self._frames[type(p)], _signal_values(self._frames[type(p)], p))
+                   for p in parts]
+        return tuple(self._protected_message(frame, signals) for frame, signals in checked)
+
+    # -- receiving -------------------------------------------------------------------------------
+    def decode(self, msg: can.Message, *, check_counter: bool = True):
+        """A received CAN message -> its frame value (ValveCommand, SensorForce, ...).
+
+        Raises UnknownFrameError, FrameLengthError, E2ECrcError, SignalRangeError or
+        E2ECounterError (the latter only with ``check_counter``), all FrameError.
+        """
+        frame = self._checked_frame(msg)
+        signals = frame.message.decode(bytes(msg.data), decode_choices=False, scaling=True)
+        values = _field_values(frame, signals)
+        if check_counter:
+            self._rx_counters.check(frame.message.frame_id, frame.name,
+                                    int(signals[e2e.COUNTER_SIGNAL]))
+        return frame.type(**values)
+
+    def decode_valve_command(self, msg: can.Message) -> ValveCommand:
+        return self._decode_as(msg, ValveCommand)
+
+    def decode_sensor_hydraulic(self, msg: can.Message) -> SensorHydraulic:
+        return self._decode_as(msg, SensorHydraulic)
+
+    def decode_sensor_motion(self, msg: can.Message) -> SensorMotion:
+        return self._decode_as(msg, SensorMotion)
+
+    def decode_sensor_force(self, msg: can.Message) -> SensorForce:
+        return self._decode_as(msg, SensorForce)
+
+    def decode_controller_status(self, msg: can.Message) -> ControllerStatus:
+        return self._decode_as(msg, ControllerStatus)
+
+    def decode_bench_command(self, msg: can.Message) -> BenchCommand:
+        return self._decode_as(msg, BenchCommand)
+
+    def decode_bench_reference(self, msg: can.Message) -> BenchReference:
+        return self._decode_as(msg, BenchReference)
+
+    def lost_frames(self) -> dict[str, int]:
+        """Frames lost within tolerance so far, per frame name (counter gaps of 2..max_lost+1)."""
+        return {self.frame_name(i): n for i, n in self._rx_counters.lost.items()}
+
+    def resync(self, frame_type: type | None = None) -> None:
+        """Forget the last received counter (of one frame type, or all): the next one syncs."""
+        frame_id = None if frame_type is None else self.frame_id(frame_type)
+        self._rx_counters.reset(frame_id)
+
+    # -- what the bus does to values (no counters touched) ---------------------------------------
+    def quantise(self, value):
+        """A frame value as the receiver decodes it: encode then decode (strict, no E2E state)."""
+        frame = self._frame_of(value)
+        payload = _payload(frame, _signal_values(frame, value), counter=0)
+        signals = frame.message.decode(payload, decode_choices=False, scaling=True)
+        return frame.type(**_field_values(frame, signals))
+
+    def quantise_u_v(self, u_v: float) -> float:
+        """The valve command u_v [-1, 1] as the valve driver receives it (16-bit DAC steps)."""
+        return self.quantise(ValveCommand(u_v=u_v)).u_v
+
+    def quantise_sensors(self, sample, *, saturate: bool = False):
+        """Any dataclass with p_a, p_b, p_s, p_t, x_p, v_p, x_v, f_cell (SI), with those fields
+        replaced by what the sensor frames deliver (``saturate``: as :meth:`encode_sensors`)."""
+        readings = _transducer_sample(sample)
+        if saturate:
+            readings = self.saturate_sensors(readings)
+        parts = [self.quantise(p) for p in _sensor_frames(readings)]
+        received = {name: getattr(p, name) for p in parts for name in SENSOR_FIELDS
+                    if hasattr(p, name)}
+        return dataclasses.replace(sample, **received)
+
+    def saturate_sensors(self, sample):
+        """The sensor fields of ``sample`` clipped to their DBC ranges (a NaN stays NaN)."""
+        clipped = {}
+        for name in SENSOR_FIELDS:
+            lo, hi = self.sensor_range(name)
+            x = getattr(sample, name)
+            clipped[name] = lo if x < lo else hi if x > hi else x
+        return dataclasses.replace(sample, **clipped)
+
+    def sensor_range(self, name: str) -> tuple[float, float]:
+        """The DBC range of a TransducerSample field in SI, e.g. ``sensor_range('p_a')``."""
+        f = next(f for f in self._frames[SENSOR_FIELDS[name]].fields if f.name == name)
+        return f.unit.to_si(f.signal.minimum), f.unit.to_si(f.signal.maximum)
+
+    # -- internals -------------------------------------------------------------------------------
+    def _frame_of(self, value) -> _Frame:
+        try:
+            return self._frames[type(value)]
+        except KeyError:
+            raise TypeError(f"not a bench frame value: {type(value).__name__}") from None
+
+    def _protected_message(self, frame: _Frame, signals: dict) -> can.Message:
+        frame_id = frame.message.frame_id
+        counter = self._tx_counter[frame_id]
+        data = e2e.protect(_payload(frame, signals, counter=counter), frame.data_id)
+        self._tx_counter[frame_id] = (counter + 1) % e2e.COUNTER_MODULO
+        return can.Message(arbitration_id=frame_id, is_extended_id=False, data=data)
+
+    def _checked_frame(self, msg: can.Message) -> _Frame:
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
+            kind = ("error" if msg.is_error_frame else "remote" if msg.is_remote_frame
+                    else "extended-id" if msg.is_extended_id else "CAN FD")
+            raise UnknownFrameError(f"0x{msg.arbitration_id:03X}",
+                                    f"a {kind} frame; the bench uses classic standard data frames")
+        frame = self._by_id.get(msg.arbitration_id)
+        if frame is None:
+            raise UnknownFrameError(f"0x{msg.arbitration_id:03X}", "identifier not in the DBC")
+        data = bytes(msg.data)
+        if len(data) != frame.message.length:
+            raise FrameLengthError(frame.name, expected=frame.message.length, received=len(data))
+        if not e2e.crc_is_valid(data, frame.data_id):
+            raise E2ECrcError(frame.name, f"CRC 0x{data[0]:02X} is not that of the payload under "
+                                          f"data ID 0x{frame.data_id:04X} "
+                                          f"(corrupted, or masquerade)")
+        return frame
+
+    def _decode_as(self, msg: can.Message, frame_type: type):
+        expected = self._frames[frame_type]
+        if msg.arbitration_id != expected.message.frame_id:
+            raise UnexpectedFrameError(self.frame_name(msg.arbitration_id),
+                                       f"expected {expected.name}")
+        return self.decode(msg)
+
+
+def _build_frame(db, frame_type: type, name: str, layout) -> _Frame:
+    """Check that the DBC message fits its layout and the profile-1 header; ValueError if not."""
+    try:
+        message = db.get_message_by_name(name)
+    except KeyError:
+        raise ValueError(f"DBC has no message {name}") from None
+    attributes = message.dbc.attributes if message.dbc else {}
+    profile = attributes.get("E2EProfile")
+    data_id = attributes.get("E2EDataID")
+    if profile is None or profile.value != e2e.PROFILE or data_id is None:
+        raise ValueError(f"DBC message {name}: needs E2EProfile \"{e2e.PROFILE}\" and E2EDataID")
+    header = {e2e.CRC_SIGNAL: (e2e.CRC_START_BIT, e2e.CRC_LENGTH),
+              e2e.COUNTER_SIGNAL: (e2e.COUNTER_START_BIT, e2e.COUNTER_LENGTH)}
+    for signal_name, (start, length) in header.items():
+        s = message.get_signal_by_name(signal_name)
+        placement = (s.start, s.length, s.byte_order, s.is_signed)
+        if placement != (start, length, "little_endian", False):
+            raise ValueError(f"DBC message {name}: {signal_name} must be unsigned "
+                             f"{start}|{length}@1")
+    fields = tuple(_Field(field, message.get_signal_by_name(signal), kind,
+                          unit_of(message.get_signal_by_name(signal).unit))
+                   for field, signal, kind in layout)
+    mapped = {f.signal.name for f in fields} | set(header)
+    unmapped = {s.name for s in message.signals} - mapped
+    if unmapped:
+        raise ValueError(f"DBC message {name}: signals {sorted(unmapped)} have no codec field")
+    return _Frame(frame_type, message, int(data_id.value), fields)
+
+
+def _signal_values(frame: _Frame, value) -> dict:
+    """A frame value -> {signal: DBC value}, every check of strict encoding done here."""
+    out = {}
+    for f in frame.fields:
+        x = getattr(value, f.name)
+        s = f.signal
+        if f.kind == SI:
+            if not isinstance(x, numbers.Real) or isinstance(x, bool) or not math.isfinite(x):
+                raise EncodeError(frame.name, s.name, f"{f.name} = {x!r} is not a finite number")
+            dbc_value = f.unit.to_dbc(float(x))
+            _check_range(frame, f, dbc_value, shown=f"{f.name} = {x!r} ({dbc_value!r}{_unit(s)})")
+        elif f.kind == INT:
+            dbc_value = _integer(frame, f, x)
+            _check_range(frame, f, dbc_value, shown=f"{f.name} = {x!r}")
+        elif f.kind == INDEX:
+            dbc_value = _integer(frame, f, x) % (1 << s.length)
+        elif f.kind == BOOL:
+            if x not in (0, 1) or not isinstance(x, (bool, int)):
+                raise EncodeError(frame.name, s.name, f"{f.name} = {x!r} is not a bool")
+            dbc_value = int(x)
+        else:  # CHOICE
+            dbc_value = _choice_number(s, x)
+            if dbc_value is None:
+                names = [str(c) for c in s.conversion.choices.values()]
+                raise EncodeError(frame.name, s.name, f"{f.name} = {x!r} is not one of {names}")
+        out[s.name] = dbc_value
+    return out
+
+
+def _payload(frame: _Frame, signals: dict, *, counter: int) -> bytes:
+    """cantools' strict encoding of the signals with alive counter ``counter`` and CRC 0."""
+    return frame.message.encode({**signals, e2e.COUNTER_SIGNAL: counter, e2e.CRC_SIGNAL: 0},
+                                strict=True)
+
+
+def _choice_number(signal, name) -> int | None:
+    """The raw value of a value-table name, None if ``name`` is not one."""
+    if not isinstance(name, str):
+        return None
+    try:
+        return signal.conversion.choice_to_number(name)
+    except KeyError:
+        return None
+
+
+def _integer(frame: _Frame, f: _Field, x) -> int:
+    try:
+        return operator.index(x)
+    except TypeError:
+        raise EncodeError(frame.name, f.signal.name,
+                          f"{f.name} = {x!r} is not an integer") from None
+
+
+def _unit(signal) -> str:
+    return f" {signal.unit}" if signal.unit else ""
+
+
+def _check_range(frame: _Frame, f: _Field, dbc_value: float, *, shown: str) -> None:
+    s = f.signal
+    if not s.minimum - f.tolerance <= dbc_value <= s.maximum + f.tolerance:
+        raise EncodeError(frame.name, s.name, f"{shown} is outside the DBC range "
+                                              f"[{s.minimum}, {s.maximum}]{_unit(s)}")
+
+
+def _field_values(frame: _Frame, signals: dict) -> dict:
+    """Decoded {signal: DBC value} -> {field: SI value}; SignalRangeError if out of the DBC."""
+    out = {}
+    for f in frame.fields:
+        s = f.signal
+        v = signals[s.name]
+        if f.kind == CHOICE:
+            choice = s.conversion.choices.get(v)
+            if choice is None:
+                raise SignalRangeError(frame.name, f"{s.name} = {v} is not in its value table")
+            out[f.name] = str(choice)
+            continue
+        if f.kind in (SI, INT):
+            half_step = abs(s.conversion.scale) / 2
+            if not s.minimum - half_step <= v <= s.maximum + half_step:
+                raise SignalRangeError(frame.name, f"{s.name} = {v} is outside the DBC range "
+                                                   f"[{s.minimum}, {s.maximum}]")
+        if f.kind == SI:
+            out[f.name] = f.unit.to_si(float(v))
+        elif f.kind == BOOL:
+            out[f.name] = bool(v)
+        else:
+            out[f.name] = int(v)
+    counter = signals[e2e.COUNTER_SIGNAL]
+    if counter >= e2e.COUNTER_MODULO:
+        raise SignalRangeError(frame.name, f"{e2e.COUNTER_SIGNAL} = {counter} is not a profile-1 "
+                                           f"counter (0..{e2e.COUNTER_MODULO - 1})")
+    return out
+
+
+def _transducer_sample(sample) -> TransducerSample:
+    if isinstance(sample, TransducerSample):
+        return sample
+    return TransducerSample(sample_index=getattr(sample, "sample_index", 0),
+                            **{name: getattr(sample, name) for name in SENSOR_FIELDS})
+
+
+def _sensor_frames(sample: TransducerSample) -> tuple[SensorHydraulic, SensorMotion, SensorForce]:
+    """The three frames of a sample; the encoder takes the indices modulo 16 and 2**16."""
+    k = sample.sample_index
+    return (SensorHydraulic(sample_index_low=k, p_a=sample.p_a, p_b=sample.p_b, p_s=sample.p_s),
+            SensorMotion(sample_index_low=k, x_p=sample.x_p, v_p=sample.v_p, x_v=sample.x_v),
+            SensorForce(sample_index=k, f_cell=sample.f_cell, p_t=sample.p_t))

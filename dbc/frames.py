@@ -1,0 +1,108 @@
+"""The bench's frames as typed values, in SI (the DBC's bar, mm, kN, V stay inside the codec).
+
+Sign conventions (seed fig 4.1): x_p positive to the left; positive u_v and x_v open S->A and B->T;
+f_cell is the force between rod and specimen. Sample indices are taken modulo 2**16 on the bus.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+SAMPLE_INDEX_MODULO = 1 << 16  # SensorForce.SampleIndex / ValveCommand.SampleIndexEcho
+SAMPLE_INDEX_LOW_MODULO = 1 << 4  # SampleIndexLow of SensorHydraulic and SensorMotion
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class ValveCommand:
+    """Controller -> valve driver, every control period (frame ValveCommand)."""
+
+    u_v: float  # normalised valve command [-1, 1] (= +-10 V at the driver input)
+    enable: bool = True  # driver output on; off = spring-centred valve
+    sample_index: int = 0  # index of the sensor sample this command answers (mod 2**16)
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class TransducerSample:
+    """One sample of every transducer, as the three sensor frames carry it."""
+
+    sample_index: int  # k (mod 2**16 on the bus)
+    p_a: float  # Pa
+    p_b: float  # Pa
+    p_s: float  # Pa
+    p_t: float  # Pa
+    x_p: float  # m
+    v_p: float  # m/s
+    x_v: float  # normalised spool position [-]
+    f_cell: float  # N
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class SensorHydraulic:
+    """First sensor frame of a sample: chamber and supply pressures [Pa]."""
+
+    sample_index_low: int  # sample index mod 16
+    p_a: float
+    p_b: float
+    p_s: float
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class SensorMotion:
+    """Second sensor frame of a sample: piston position [m], velocity [m/s], spool position [-]."""
+
+    sample_index_low: int  # sample index mod 16
+    x_p: float
+    v_p: float
+    x_v: float
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class SensorForce:
+    """Last sensor frame of a sample: load cell [N], tank pressure [Pa], the full sample index."""
+
+    sample_index: int  # mod 2**16
+    f_cell: float
+    p_t: float
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class ControllerStatus:
+    """Controller -> bench PC (frame ControllerStatus)."""
+
+    state: str  # "init" | "standby" | "running" | "fault" | "stopped"
+    law: str  # "pi" | "comp1" | "comp2" | "ff"
+    switch: str  # "spool" | "valve" | "reference"
+    feedback: str  # "pressure" | "cell"
+    saturated: bool
+    branch: int  # +1 supply-side drop, -1 tank-side, 0 none
+    fault_code: int  # 0 = none; 0..255 (names in the DBC's value table)
+    error: float  # F_ref - F [N]
+    f_ref: float  # N
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class BenchCommand:
+    """Bench PC -> controller, every 100 ms (its heartbeat). Reference shape in BenchReference."""
+
+    enable: bool
+    law: str  # "pi" | "comp1" | "comp2" | "ff"
+    switch: str = "spool"  # "spool" | "valve" | "reference"
+    feedback: str = "pressure"  # "pressure" | "cell"
+    reference_mode: str = "hold"  # "hold" | "sine" | "step" | "ramp" | "scenario"
+    reset_fault: bool = False
+    scenario_id: int = 0  # preloaded scenario for reference_mode "scenario"
+    cycles: float = 0.0  # periods of a sine; 0 = endless
+    ramp_time: float = 0.0  # ramp-in of a sine, duration of a ramp [s]
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class BenchReference:
+    """Bench PC -> controller, every 100 ms: the reference's parameters."""
+
+    amplitude: float  # N (>= 0)
+    frequency: float  # Hz
+    offset: float = 0.0  # N
+
+
+FRAME_TYPES = (ValveCommand, SensorHydraulic, SensorMotion, SensorForce, ControllerStatus,
+               BenchCommand, BenchReference)
