@@ -1,0 +1,343 @@
+"""The force controller's configuration: law, rate, gains and what it knows of the bench, in SI.
+
+Read once from ``controller.toml`` (engineering units in the key names, converted here, the one
+edge where they become SI) and validated on every construction: a :class:`ControllerConfig` that
+exists is usable. Any problem raises :class:`ConfigError` naming the TOML key (CLIs exit 2).
+
+Why T_s = 1 ms by default, allowed 0.5..1 ms (1..2 kHz):
+- the loops cross over at 10-20 Hz but must stay stable across the hydraulic resonance
+  (25-50 Hz over the stroke) and the valve (60 Hz) with one sample of bus delay on top of the
+  zero-order hold; at 500 Hz the seed's force PI goes unstable near x_p = +-0.3 m (GAINS.md);
+- over a 1 Mbit/s CAN bus one cycle carries four frames (three sensor frames and the command,
+  ~520 bit-times with worst-case stuffing): 53.6 % bus load at 1 kHz (``python -m hil busload``).
+  Above 1 kHz the loop runs only in process or on a faster bus (2 kHz would need ~107 %).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+
+BAR = 1e5  # Pa
+MM = 1e-3  # m
+LITRE = 1e-3  # m^3
+L_PER_MIN = 1e-3 / 60.0  # m^3/s
+KN = 1e3  # N
+
+DEFAULT_CONTROLLER_CONFIG = Path(__file__).resolve().parent / "controller.toml"
+
+LAWS = ("pi", "comp1", "comp2", "ff")
+SWITCHES = ("spool", "valve", "reference")
+FEEDBACKS = ("pressure", "cell")
+FF_MODELS = ("chambers", "reduced")
+DT_MIN = 0.5e-3  # s (2 kHz: the CAN bus ceiling)
+DT_MAX = 1e-3  # s (1 kHz: below it the seed's force PI loses stability at the end stops)
+
+
+class ConfigError(ValueError):
+    """A controller configuration that cannot be used; ``key`` names the offending TOML key."""
+
+    def __init__(self, key: str | None, problem: str, *, path: Path | str | None = None):
+        self.key = key
+        self.problem = problem
+        self.path = None if path is None else str(path)
+        where = f"{self.path}: " if self.path else ""
+        what = f"key '{key}': " if key else ""
+        super().__init__(f"controller config {where}{what}{problem}")
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class PIGains:
+    """A PI's gains: output = (kp + ki / s) e; back-calculation of (saturated - unsaturated) at kt."""
+
+    kp: float  # proportional gain [out/N]
+    ki: float  # integral gain [out/(N s)]
+    kt: float  # back-calculation tracking gain [1/s]
+
+
+# The seed's flow PI G_cq (table 6.1), designed in continuous time. In the sampled loop it keeps
+# GM 1.12 / PM 4 deg at 1 kHz without bus delay and is unstable with one sample of delay
+# (GAINS.md): kept for reproducing the seed (scenarios *-seed-gains), never the default.
+SEED_FLOW_PI = PIGains(kp=7.3e-8, ki=7.1e-6, kt=7.1e-6 / 7.3e-8)
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class SensorLimits:
+    """Full scales [SI]; a sample or reference outside them is a latched fault (never clipped)."""
+
+    pressure: float  # Pa
+    force: float  # N
+    force_rate: float  # N/s
+    position: float  # m
+    velocity: float  # m/s
+    spool: float  # normalised
+
+
+@dataclass(frozen=True, kw_only=True)
+class ControllerConfig:
+    """Everything the force loop needs, SI. Build with :func:`load_controller_config`."""
+
+    law: str  # "pi" | "comp1" | "comp2" | "ff"
+    switch: str  # compensator branch from "spool" x_v | "valve" previous u_v | "reference" F_ref
+    feedback: str  # "pressure" (F_L, eq 4.25) | "cell" (F_cell)
+    dt: float  # T_s [s]
+    force_pi: PIGains  # law "pi": e [N] -> u_v [-]
+    flow_pi: PIGains  # laws "comp1", "comp2": e [N] -> Q_ref [m^3/s]
+    ff_pi: PIGains  # law "ff": e [N] -> Q_ref [m^3/s], in addition to Q_ff
+    ff_lead: float  # law "ff": lead time of Q_ff, the valve's lag it makes up for [s]
+    ff_model: str  # law "ff": "chambers" (measured Q_B/Q_A) | "reduced" (eq 4.31, Q_B = alpha Q_A)
+    k_vc_ratio: float  # k_vC / k_v, section 6.3.2 [-]
+    dp_min: float  # smallest pressure drop the compensator divides by [Pa]
+    constant_p_a: float | None  # section 6.3.3: fixed p_A for the compensator [Pa], None = measured
+    area_a: float  # A_A [m^2]
+    area_b: float  # A_B [m^2]
+    stroke: float  # L [m]; end stops at +-L/2
+    v_a0: float  # V_A0 [m^3]
+    v_b0: float  # V_B0 [m^3]
+    beta: float  # bulk modulus [Pa]
+    q_n: float  # valve nominal flow [m^3/s]
+    dp_n: float  # valve nominal pressure drop [Pa]
+    sigma: float  # k_vB / k_vA, eq 4.24 [-]
+    p_s: float  # nominal supply pressure [Pa] (gain design; the law uses the measured p_S)
+    p_t: float  # nominal tank pressure [Pa] (gain design; the law uses the measured p_T)
+    limits: SensorLimits
+
+    def __post_init__(self):
+        _validate(self)
+
+    @property
+    def rate_hz(self) -> float:
+        return 1.0 / self.dt
+
+    @property
+    def alpha(self) -> float:
+        """A_B / A_A, eq 4.23."""
+        return self.area_b / self.area_a
+
+    @property
+    def k_v(self) -> float:
+        """Q_N / sqrt(dp_N), eq 4.7 [m^3/(s sqrt(Pa))]."""
+        return self.q_n / math.sqrt(self.dp_n)
+
+    @property
+    def k_vc(self) -> float:
+        """The compensator's valve constant k_vC = k_vc_ratio k_v, eq 6.1."""
+        return self.k_vc_ratio * self.k_v
+
+    def with_law(self, law: str) -> "ControllerConfig":
+        """The same configuration with another control law (one of :data:`LAWS`)."""
+        return self.with_changes(law=law)
+
+    def with_changes(self, **changes) -> "ControllerConfig":
+        """A validated copy with fields changed (SI, field names); unknown names raise ConfigError."""
+        unknown = set(changes) - {f.name for f in fields(self)}
+        if unknown:
+            raise ConfigError(None, f"unknown controller setting(s): {sorted(unknown)}")
+        return replace(self, **changes)
+
+    def with_bench(self, bench) -> "ControllerConfig":
+        """A copy that knows the given plant_sim BenchParameters exactly (geometry, valve, fluid)."""
+        return self.with_changes(
+            area_a=bench.area_a, area_b=bench.area_b, stroke=bench.stroke, v_a0=bench.v_a0, v_b0=bench.v_b0,
+            beta=bench.beta, q_n=bench.q_n, dp_n=bench.dp_n, sigma=bench.sigma,
+            p_s=bench.p_s, p_t=bench.p_t,
+        )
+
+
+@dataclass(frozen=True)
+class _Number:
+    """One numeric TOML key: its SI attribute path, scale to SI and allowed range (SI)."""
+
+    key: str  # "section.key" in the TOML
+    attr: str  # "field" or "field.subfield"
+    scale: float
+    low: float
+    high: float
+    low_open: bool = True  # True: must be > low
+
+
+_NUMBERS = (
+    _Number("gains.pi.kp_per_n", "force_pi.kp", 1.0, 0.0, 1e-2, False),
+    _Number("gains.pi.ki_per_n_s", "force_pi.ki", 1.0, 0.0, 1.0, False),
+    _Number("gains.pi.tracking_per_s", "force_pi.kt", 1.0, 0.0, 1e4, False),
+    _Number("gains.flow.kp_m3_s_per_n", "flow_pi.kp", 1.0, 0.0, 1e-4, False),
+    _Number("gains.flow.ki_m3_s_per_n_s", "flow_pi.ki", 1.0, 0.0, 1e-2, False),
+    _Number("gains.flow.tracking_per_s", "flow_pi.kt", 1.0, 0.0, 1e4, False),
+    _Number("gains.ff.kp_m3_s_per_n", "ff_pi.kp", 1.0, 0.0, 1e-4, False),
+    _Number("gains.ff.ki_m3_s_per_n_s", "ff_pi.ki", 1.0, 0.0, 1e-2, False),
+    _Number("gains.ff.tracking_per_s", "ff_pi.kt", 1.0, 0.0, 1e4, False),
+    _Number("gains.ff.lead_ms", "ff_lead", 1e-3, 0.0, 100e-3, False),
+    _Number("compensator.k_vc_ratio", "k_vc_ratio", 1.0, 0.0, 100.0),
+    _Number("compensator.dp_min_bar", "dp_min", BAR, 0.0, 100.0 * BAR),
+    _Number("compensator.constant_p_a_bar", "constant_p_a", BAR, 0.0, 1000.0 * BAR, False),
+    _Number("bench.piston_diameter_mm", "piston_diameter", MM, 0.0, 2.0),
+    _Number("bench.rod_diameter_mm", "rod_diameter", MM, 0.0, 2.0, False),
+    _Number("bench.stroke_mm", "stroke", MM, 0.0, 20.0),
+    _Number("bench.chamber_volume_a_at_center_l", "v_a0", LITRE, 0.0, 1.0),
+    _Number("bench.chamber_volume_b_at_center_l", "v_b0", LITRE, 0.0, 1.0),
+    _Number("bench.bulk_modulus_bar", "beta", BAR, 0.0, 1e5 * BAR),
+    _Number("bench.nominal_flow_l_min", "q_n", L_PER_MIN, 0.0, 1.0),
+    _Number("bench.nominal_pressure_drop_bar", "dp_n", BAR, 0.0, 1e4 * BAR),
+    _Number("bench.flow_path_ratio", "sigma", 1.0, 0.0, 100.0),
+    _Number("bench.supply_pressure_bar", "p_s", BAR, 0.0, 1e4 * BAR),
+    _Number("bench.tank_pressure_bar", "p_t", BAR, 0.0, 1e3 * BAR, False),
+    _Number("limits.pressure_bar", "limits.pressure", BAR, 0.0, 1e5 * BAR),
+    _Number("limits.force_kn", "limits.force", KN, 0.0, 1e9 * KN),
+    _Number("limits.force_rate_kn_per_s", "limits.force_rate", KN, 0.0, 1e12 * KN),
+    _Number("limits.position_mm", "limits.position", MM, 0.0, 1e5 * MM),
+    _Number("limits.velocity_m_s", "limits.velocity", 1.0, 0.0, 1e3),
+    _Number("limits.spool", "limits.spool", 1.0, 0.0, 100.0),
+)
+_CHOICES = (
+    ("loop.law", "law", LAWS),
+    ("loop.switch", "switch", SWITCHES),
+    ("loop.feedback", "feedback", FEEDBACKS),
+    ("gains.ff.model", "ff_model", FF_MODELS),
+)
+_OPTIONAL = {"compensator.constant_p_a_bar"}
+# Keys whose SI value is not a config attribute: the loader derives the attribute from them.
+_DERIVED = {"bench.piston_diameter_mm", "bench.rod_diameter_mm"}
+_RATE_KEY = "loop.rate_hz"
+_GAIN_SECTIONS = {"force_pi": "gains.pi", "flow_pi": "gains.flow", "ff_pi": "gains.ff"}
+
+
+def _get(config: ControllerConfig, attr: str):
+    value = config
+    for part in attr.split("."):
+        value = getattr(value, part)
+    return value
+
+
+def _check_number(key: str, value, spec: _Number | None, path=None) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(key, f"must be a number, got {type(value).__name__} {value!r}", path=path)
+    value = float(value)
+    if spec is not None:
+        si = value * spec.scale
+        too_low = si <= spec.low if spec.low_open else si < spec.low
+        if not math.isfinite(si) or too_low or si > spec.high:
+            bound = ">" if spec.low_open else ">="
+            raise ConfigError(
+                key, f"{value!r} is out of range (must be {bound} {spec.low / spec.scale:g} "
+                f"and <= {spec.high / spec.scale:g})", path=path)
+    return value
+
+
+def _validate(config: ControllerConfig) -> None:
+    """Check every field (types, choices, ranges, cross-field); errors name the TOML key."""
+    for key, attr, allowed in _CHOICES:
+        value = getattr(config, attr)
+        if value not in allowed:
+            raise ConfigError(key, f"{value!r} is not one of {', '.join(allowed)}")
+    if isinstance(config.dt, bool) or not isinstance(config.dt, (int, float)) or not (
+            DT_MIN - 1e-12 <= config.dt <= DT_MAX + 1e-12):
+        raise ConfigError(_RATE_KEY, f"T_s = {config.dt!r} s is outside {DT_MIN:g}..{DT_MAX:g} s "
+                          f"({1 / DT_MAX:g}..{1 / DT_MIN:g} Hz)")
+    for name, section in _GAIN_SECTIONS.items():
+        if not isinstance(getattr(config, name), PIGains):
+            raise ConfigError(section, "must be a PIGains")
+    if not isinstance(config.limits, SensorLimits):
+        raise ConfigError("limits", "must be a SensorLimits")
+    for spec in _NUMBERS:
+        if spec.key in _DERIVED:
+            continue
+        value = _get(config, spec.attr)
+        if value is None and spec.key in _OPTIONAL:
+            continue
+        si = _check_number(spec.key, value, None)
+        _check_number(spec.key, si / spec.scale, spec)
+    for key, area in (("bench.piston_diameter_mm", config.area_a), ("bench.rod_diameter_mm", config.area_b)):
+        if isinstance(area, bool) or not isinstance(area, (int, float)) or not 0.0 < area < 4.0:
+            raise ConfigError(key, f"gives an area of {area!r} m^2 (must be > 0 and < 4)")
+    if config.area_b >= config.area_a:
+        raise ConfigError("bench.rod_diameter_mm", "must leave A_B < A_A (rod thinner than piston)")
+    if config.p_t >= config.p_s:
+        raise ConfigError("bench.tank_pressure_bar", "nominal tank pressure must be below supply")
+    for name, section in _GAIN_SECTIONS.items():
+        kt_dt = getattr(config, name).kt * config.dt
+        if kt_dt >= 1.0:
+            raise ConfigError(f"{section}.tracking_per_s",
+                              f"k_t T_s = {kt_dt:g} must be < 1 (the tracking loop would overshoot)")
+    if config.v_a0 <= config.area_a * config.stroke / 2.0:
+        raise ConfigError("bench.chamber_volume_a_at_center_l", "chamber A would be empty at x_p = +L/2")
+    if config.v_b0 <= config.area_b * config.stroke / 2.0:
+        raise ConfigError("bench.chamber_volume_b_at_center_l", "chamber B would be empty at x_p = -L/2")
+
+
+def _read(path: Path) -> dict:
+    try:
+        with path.open("rb") as handle:
+            return tomllib.load(handle)
+    except FileNotFoundError as exc:
+        raise ConfigError(None, "file not found", path=path) from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(None, f"not valid TOML ({exc})", path=path) from exc
+
+
+def _flatten(table: dict, prefix: str = "") -> dict[str, object]:
+    flat = {}
+    for name, value in table.items():
+        key = f"{prefix}{name}"
+        if isinstance(value, dict):
+            flat.update(_flatten(value, f"{key}."))
+        else:
+            flat[key] = value
+    return flat
+
+
+def load_controller_config(path: Path | str = DEFAULT_CONTROLLER_CONFIG, **overrides) -> ControllerConfig:
+    """Read and validate a controller TOML, then apply ``overrides`` (SI, field names).
+
+    Raises :class:`ConfigError` naming the key for a missing key, a wrong type, a bad value or an
+    unknown (misspelt) key.
+    """
+    path = Path(path)
+    flat = _flatten(_read(path))
+    specs = {spec.key: spec for spec in _NUMBERS}
+    known = set(specs) | {key for key, _, _ in _CHOICES} | {_RATE_KEY}
+    for key in flat:
+        if key not in known:
+            raise ConfigError(key, "unknown key (misspelt?)", path=path)
+    for key in known - _OPTIONAL:
+        if key not in flat:
+            raise ConfigError(key, "missing", path=path)
+
+    si: dict[str, float] = {}
+    for key, spec in specs.items():
+        if key in flat:
+            si[spec.attr] = _check_number(key, flat[key], spec, path) * spec.scale
+    rate = _check_number(_RATE_KEY, flat[_RATE_KEY], None, path)
+    if not (1.0 / DT_MAX <= rate <= 1.0 / DT_MIN):
+        raise ConfigError(_RATE_KEY, f"{rate!r} Hz is outside {1 / DT_MAX:g}..{1 / DT_MIN:g} Hz", path=path)
+    choices = {}
+    for key, attr, allowed in _CHOICES:
+        value = flat[key]
+        if not isinstance(value, str) or value not in allowed:
+            raise ConfigError(key, f"{value!r} is not one of {', '.join(allowed)}", path=path)
+        choices[attr] = value
+
+    def gains(name: str) -> PIGains:
+        return PIGains(kp=si[f"{name}.kp"], ki=si[f"{name}.ki"], kt=si[f"{name}.kt"])
+
+    diameter, rod = si["piston_diameter"], si["rod_diameter"]
+    if rod >= diameter:
+        raise ConfigError("bench.rod_diameter_mm", "must be smaller than the piston diameter", path=path)
+    try:
+        config = ControllerConfig(
+            **choices,
+            dt=1.0 / rate,
+            force_pi=gains("force_pi"), flow_pi=gains("flow_pi"), ff_pi=gains("ff_pi"),
+            ff_lead=si["ff_lead"],
+            k_vc_ratio=si["k_vc_ratio"], dp_min=si["dp_min"], constant_p_a=si.get("constant_p_a"),
+            area_a=math.pi * diameter**2 / 4.0, area_b=math.pi * (diameter**2 - rod**2) / 4.0,
+            stroke=si["stroke"],
+            v_a0=si["v_a0"], v_b0=si["v_b0"], beta=si["beta"], q_n=si["q_n"], dp_n=si["dp_n"],
+            sigma=si["sigma"], p_s=si["p_s"], p_t=si["p_t"],
+            limits=SensorLimits(**{attr.removeprefix("limits."): value for attr, value in si.items()
+                                   if attr.startswith("limits.")}),
+        )
+    except ConfigError as exc:
+        raise ConfigError(exc.key, exc.problem, path=path) from exc
+    return config.with_changes(**overrides) if overrides else config
