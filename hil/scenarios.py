@@ -1,0 +1,142 @@
+"""The closed-loop scenarios: a reference, a bench, a supply pressure and a default control law.
+
+The sine scenarios are the seed's figure 5.11 / 6.5 / 6.8 / 7.1 case: a 30 kN, 1 Hz load-force
+sine on the spring load. They run 4 s; periods 2-4 are scored (whole periods after the first, so
+the start-up transient does not count). The step scenarios are figure 5.10's +-20 and +-40 kN
+steps. The references are the firmware's preloaded programs (firmware_py.reference_programs),
+so that a bus run plays the very same reference. ``SEED_FIGURES`` holds the seed's figures where
+it gives them, for the report tables.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+from firmware_py.controller_config import SEED_FLOW_PI
+from firmware_py.reference import Reference
+from firmware_py.reference_programs import (
+    SEED_SINE_FREQUENCY_HZ,
+    SEED_STEPS_DURATION_S,
+    seed_sine,
+    seed_steps,
+)
+from plant_sim.bench_file import BAR, DEFAULT_BENCH, MATCHED_VALVE_BENCH
+
+SINE_DURATION_S = 4.0  # 4 periods of the seed's 1 Hz sine; periods 2-4 are scored
+
+
+@dataclass(frozen=True, kw_only=True)
+class Scenario:
+    """One closed-loop run's set-up (SI inside; the bar of ``supply_bar`` is for people)."""
+
+    name: str
+    description: str  # one line, for ``python -m hil list``
+    law: str  # default control law: "pi" | "comp1" | "comp2" | "ff"
+    supply_bar: float  # default supply pressure p_S [bar]
+    bench_file: str  # bench TOML path (plant_sim.bench_file)
+    duration_s: float  # simulated time [s]
+    reference: Callable[[float], Reference]  # dt [s] -> the force reference
+    period_s: float | None = None  # scoring: whole periods after the first; None = the whole run
+    controller_changes: tuple[tuple[str, object], ...] = field(default=())  # ControllerConfig fields
+
+    @property
+    def supply_pa(self) -> float:
+        return self.supply_bar * BAR
+
+    def scored_window_s(self) -> tuple[float, float]:
+        """[start, end) of the scored time [s]: whole periods after the first, or the whole run."""
+        if self.period_s is None:
+            return 0.0, self.duration_s
+        periods = int(self.duration_s / self.period_s + 1e-9)
+        return self.period_s, periods * self.period_s
+
+
+@dataclass(frozen=True, kw_only=True)
+class SeedFigure:
+    """A figure the seed reports for a scenario at one supply pressure."""
+
+    mean_abs_error_n: float
+    where: str  # the seed's figure / section
+    max_abs_error_n: float | None = None
+    peak_pressure_bar: float | None = None  # highest chamber pressure (fig. 7.3)
+
+
+_LAW_TEXT = {
+    "pi": "force PI (eq 5.12, table 5.2)",
+    "comp1": "flow PI + compensator 1 on p_A (eq 6.1)",
+    "comp2": "flow PI + compensator 2 on p_L (eq 6.2)",
+    "ff": "flow feed-forward (eq 4.31) + flow PI + compensator 1",
+}
+
+
+def _sine(name: str, law: str, *, bench=DEFAULT_BENCH, note: str = "", changes=()) -> Scenario:
+    return Scenario(
+        name=name, law=law, supply_bar=250.0, bench_file=str(bench), duration_s=SINE_DURATION_S,
+        reference=seed_sine, period_s=1.0 / SEED_SINE_FREQUENCY_HZ, controller_changes=tuple(changes),
+        description=f"30 kN 1 Hz sine, spring load: {_LAW_TEXT[law]}{note}",
+    )
+
+
+def _steps(name: str, law: str) -> Scenario:
+    return Scenario(
+        name=name, law=law, supply_bar=250.0, bench_file=str(DEFAULT_BENCH),
+        duration_s=SEED_STEPS_DURATION_S, reference=seed_steps,
+        description=f"+-20/+-40 kN steps (fig. 5.10), spring load: {_LAW_TEXT[law]}",
+    )
+
+
+_MATCHED = ", matched valve sigma = 0.75 (ch. 7)"
+_SEED_GAINS = ", the seed's flow gains (table 6.1; unstable with one sample of bus delay)"
+SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
+    _sine("pi-sine", "pi"),
+    _sine("comp1-sine", "comp1"),
+    _sine("comp2-sine", "comp2"),
+    _sine("ff-sine", "ff"),
+    _sine("comp1-sine-matched", "comp1", bench=MATCHED_VALVE_BENCH, note=_MATCHED),
+    _sine("ff-sine-matched", "ff", bench=MATCHED_VALVE_BENCH, note=_MATCHED),
+    _sine("comp1-sine-uswitch", "comp1", note=", branch from u_v (6.3.3)", changes=(("switch", "valve"),)),
+    _sine("comp1-sine-refswitch", "comp1", note=", branch from F_ref (eq 6.7)",
+          changes=(("switch", "reference"),)),
+    _sine("comp1-sine-const-pa", "comp1", note=", constant p_A = 105 bar (6.3.3)",
+          changes=(("constant_p_a", 105.0 * BAR),)),
+    _sine("comp1-sine-seed-gains", "comp1", note=_SEED_GAINS, changes=(("flow_pi", SEED_FLOW_PI),)),
+    _sine("comp2-sine-seed-gains", "comp2", note=_SEED_GAINS, changes=(("flow_pi", SEED_FLOW_PI),)),
+    _steps("pi-steps", "pi"),
+    _steps("comp1-steps", "comp1"),
+    _steps("ff-steps", "ff"),
+)}
+
+# (scenario, supply_bar) -> the seed's figure (sections 5.1.5, 6.3, 6.3.1, 6.3.3, 7.2).
+SEED_FIGURES: dict[tuple[str, float], SeedFigure] = {
+    ("pi-sine", 250.0): SeedFigure(mean_abs_error_n=1311.0, max_abs_error_n=2200.0, where="fig. 5.11"),
+    ("pi-sine", 100.0): SeedFigure(mean_abs_error_n=3098.0, max_abs_error_n=8000.0, where="fig. 6.8"),
+    ("comp1-sine", 250.0): SeedFigure(mean_abs_error_n=533.0, max_abs_error_n=900.0, peak_pressure_bar=200.0,
+                                      where="fig. 6.5"),
+    ("comp1-sine", 100.0): SeedFigure(mean_abs_error_n=550.0, where="fig. 6.8"),
+    ("comp2-sine", 250.0): SeedFigure(mean_abs_error_n=537.0, max_abs_error_n=1000.0, where="fig. 6.5"),
+    ("comp1-sine-matched", 250.0): SeedFigure(mean_abs_error_n=537.0, peak_pressure_bar=178.0, where="fig. 7.1"),
+    ("comp1-sine-refswitch", 250.0): SeedFigure(mean_abs_error_n=539.0, where="fig. 6.11"),
+    ("comp1-sine-seed-gains", 250.0): SeedFigure(mean_abs_error_n=533.0, max_abs_error_n=900.0,
+                                                 peak_pressure_bar=200.0, where="fig. 6.5"),
+    ("comp1-sine-seed-gains", 100.0): SeedFigure(mean_abs_error_n=550.0, where="fig. 6.8"),
+    ("comp2-sine-seed-gains", 250.0): SeedFigure(mean_abs_error_n=537.0, max_abs_error_n=1000.0, where="fig. 6.5"),
+}
+
+
+class UnknownScenarioError(KeyError):
+    """A scenario name that is not in :data:`SCENARIOS`."""
+
+    def __str__(self) -> str:
+        return f"unknown scenario {self.args[0]!r}; known: {', '.join(SCENARIOS)}"
+
+
+def get_scenario(name: str) -> Scenario:
+    try:
+        return SCENARIOS[name]
+    except KeyError as exc:
+        raise UnknownScenarioError(name) from exc
+
+
+def seed_figure(scenario: str, supply_bar: float) -> SeedFigure | None:
+    return SEED_FIGURES.get((scenario, float(supply_bar)))
