@@ -4,12 +4,14 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-from-pyproject
 
-.PHONY: run test bench clean help
+.PHONY: run test bench vcan test-vcan clean help
 
 help:
 	@echo "make run    - set up .venv if needed, then the main job"
 	@echo "make test   - set up .venv if needed, then the test suite"
 	@echo "make bench  - speed benchmarks (plant, control step)"
+	@echo "make vcan   - create and bring up vcan0 (root, a kernel with the vcan module)"
+	@echo "make test-vcan - the SocketCAN tests: natively if vcan0 works, else in a QEMU VM"
 
 # (Re)create the venv from the pins in pyproject.toml whenever they change.
 $(STAMP): pyproject.toml
@@ -17,14 +19,38 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[test]'
 	@touch $@
 
+# The main job: firmware and plant as processes on the CAN bus (vcan0 if up, else the fallback
+# bus), lockstep, the default scenario; the metrics land in out/.
 run: $(STAMP)
-	$(PY) -m plant_sim step --valve 0.1 --t-end 0.3 --no-load
+	@mkdir -p out
+	$(PY) -m hil run --bus auto --mode lockstep --json out/run.json --log out/run.log --png out/run.png
 
 test: $(STAMP)
 	$(PY) -m pytest
 
 bench: $(STAMP)
 	$(PY) -m benchmarks
+
+# SocketCAN for HIL on a Linux PC. Needs root and a kernel with CAN (many containers, WSL and
+# this project's CI machine have none: then the HIL runs use the fallback bus).
+vcan:
+	@if [ -e /sys/class/net/vcan0 ]; then ip link set up vcan0 && echo "vcan0 exists; set up"; exit 0; fi; \
+	if [ "$$(id -u)" != 0 ]; then echo "make vcan: needs root (sudo make vcan)"; exit 1; fi; \
+	if ! modprobe vcan 2>/dev/null; then \
+	  echo "make vcan: this kernel ($$(uname -r)) cannot load the vcan module: no SocketCAN here."; \
+	  echo "           HIL runs use the fallback bus (--bus auto picks it); 'make test-vcan' runs the"; \
+	  echo "           SocketCAN tests in a small VM instead. See README, 'Buses'."; exit 1; fi; \
+	ip link add dev vcan0 type vcan && ip link set up vcan0 && echo "vcan0 is up"
+
+# The tests marked socketcan: natively where vcan0 works, else in a QEMU VM (hil/VCAN_VM.md).
+# Collection runs on the host, so that the slow VM imports only the files holding such tests;
+# hypothesis's pytest plugin is left out there (its import alone costs ~20-40 s in the VM).
+test-vcan: $(STAMP)
+	@$(PY) -m hil.vcan_vm --check >/dev/null 2>&1 || scripts/install-vcan-vm-deps.sh
+	@files=$$($(PY) -m pytest -q --collect-only -m socketcan -p no:cacheprovider | sed -n 's/::.*//p' | sort -u); \
+	[ -n "$$files" ] || { echo "make test-vcan: no test is marked socketcan" >&2; exit 5; }; \
+	echo "make test-vcan: socketcan tests in" $$files; \
+	$(PY) -m hil.vcan_vm --timeout 900 -- $(PY) -m pytest -m socketcan -p no:cacheprovider -p no:hypothesispytest $$files
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache .hypothesis

@@ -39,6 +39,109 @@ def _step_command(args: argparse.Namespace) -> int:
     return 0
 
 
+def _linear_command(args: argparse.Namespace) -> int:
+    import control as ct
+
+    from plant_sim import linear as lm
+
+    bench = load_bench(args.bench)
+    try:
+        op = lm.operating_point(bench, x_p=args.x_p, v_p=args.v_p)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    lin = lm.linearise(bench, op)
+    seed = lm.linearise(bench, lm.seed_operating_point(bench, x_p=args.x_p))
+    print(f"operating point (nonlinear steady state, no load, eq 5.10) at x_p = {op.x_p:+.3f} m, "
+          f"v_p = {op.v_p:+.3f} m/s")
+    print(f"  x_v0 = {op.x_v:+.4f}  (|x_v0| {abs(op.x_v):.3f}; seed 0.17, sign dropped)")
+    print(f"  p_L0 = {op.p_l / BAR:+.2f} bar (seed -20.6 bar)   p_A = {op.p_a / BAR:.2f} bar   "
+          f"p_B = {op.p_b / BAR:.2f} bar   F_L = {op.f_l / 1e3:+.3f} kN")
+    print(f"  k_qx = {lin.k_qx:.4e} m^3/s   k_qp = {lin.k_qp:.4e} m^3/(s Pa)   C_H = {lin.c_h:.4e} Pa/m^3")
+    print(f"  seed's point (x_v0 = +0.17, p_L0 = -20.6 bar, x_v >= 0 branch): k_qx = {seed.k_qx:.4e}, "
+          f"k_qp = {seed.k_qp:.4e}")
+
+    def roots(values) -> str:
+        text = [f"{r.real:.1f}" if abs(r.imag) < 1e-6 * abs(r) else f"{r.real:.1f}{r.imag:+.1f}j" for r in values]
+        return ", ".join(text) or "none"
+
+    print("transfer functions (poles, zeros in 1/s; margins of the unity-feedback loop at gain 1)")
+    for name, g in lin.transfer_functions().items():
+        m = lm.continuous_margins(g)
+        gm = (f"GM {m.gain_margin:.3e} ({m.gain_margin_db:+.1f} dB) at {m.phase_crossover_hz:.1f} Hz"
+              if m.gain_margin != float("inf") else "GM inf (phase never -180 deg)")
+        pm = f"PM {m.phase_margin_deg:+.1f} deg at {m.crossover_hz:.4g} Hz" if m.crossover_hz == m.crossover_hz else ""
+        print(f"  {name:8s} DC gain {float(g.dcgain()):.4e}  poles [{roots(g.poles())}]  zeros [{roots(g.zeros())}]")
+        print(f"  {'':8s} {gm}, {pm}".rstrip(", "))
+    print(f"critical proportional gain of G_Fu : {lm.critical_gain(lin.g_fu):.3e} 1/N "
+          f"(seed {lm.SEED_CRITICAL_GAIN:.1e}; at the seed's point {lm.critical_gain(seed.g_fu):.3e})")
+    print(f"G_Fx -3 dB bandwidth              : {lm.bandwidth_hz(lin.g_fx):6.1f} Hz (seed 'about "
+          f"{lm.SEED_BANDWIDTH_HZ:.0f} Hz' at x_p = 0)")
+    print(f"G_Fx natural frequency |p|/2pi    : {lm.natural_frequency_hz(lin.g_fx):6.1f} Hz "
+          f"(the seed's 25 Hz is this; see plant_sim/LINEAR.md)")
+    print("seed's PI loops, sampled (zoh plant, PI kp + ki dt z/(z-1), one sample delay z^-1)")
+    loops = (("PI on G_Fu (table 5.2)", lin.g_fu, lm.SEED_PI_GAINS),
+             ("flow PI on G_Fqref (table 6.1)", lin.g_fqref, lm.SEED_FLOW_PI_GAINS))
+    for label, g, (kp, ki) in loops:
+        m = lm.continuous_margins(ct.tf([kp, ki], [1.0, 0.0]) * g)
+        print(f"  {label}: kp {kp:.2g}, ki {ki:.2g}")
+        print(f"    continuous     : GM {m.gain_margin_db:+6.1f} dB, PM {m.phase_margin_deg:+6.1f} deg, "
+              f"crossover {m.crossover_hz:5.1f} Hz, {'stable' if m.stable else 'UNSTABLE'}")
+        for dt in (1e-3, 5e-4):
+            m = lm.discrete_loop_margins(g, (kp, ki), dt, delay_samples=1)
+            print(f"    {1 / dt / 1e3:g} kHz, 1 delay : GM {m.gain_margin_db:+6.1f} dB, PM {m.phase_margin_deg:+6.1f} "
+                  f"deg, crossover {m.crossover_hz:5.1f} Hz, {'stable' if m.stable else 'UNSTABLE'}")
+    if args.png:
+        try:
+            paths = lm.write_bode_plots(bench, args.png, x_p=args.x_p, v_p=args.v_p)
+        except OSError as exc:
+            print(f"error: cannot write the Bode plots to {args.png}: {exc}", file=sys.stderr)
+            return 2
+        for path in paths:
+            print(f"  wrote {path}")
+    return 0
+
+
+def _serve_command(args: argparse.Namespace) -> int:
+    import can
+
+    from hil.bus_config import BusConfigError, open_bus, parse_bus
+    from plant_sim.bus_node import LockstepPlantNode, RealtimePlantNode, write_stats
+    from plant_sim.simulator import PlantSimulator
+
+    bench = load_bench(args.bench)
+    if args.supply_bar is not None:
+        if not args.supply_bar > 0.0:
+            print(f"error: --supply-bar must be > 0, got {args.supply_bar}", file=sys.stderr)
+            return 2
+        bench = bench.replace(p_s=args.supply_bar * BAR)
+    if not 100.0 <= args.rate_hz <= 10000.0:
+        print(f"error: --rate-hz must be within 100..10000, got {args.rate_hz}", file=sys.stderr)
+        return 2
+    try:
+        spec = parse_bus(args.bus)
+        if spec is None:
+            raise BusConfigError("the plant needs a concrete bus (socketcan:CHANNEL or remote:URL), not auto")
+        bus = open_bus(spec)
+    except BusConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except can.CanError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 3
+    plant = PlantSimulator(bench, dt=1.0 / args.rate_hz)
+    node_type = LockstepPlantNode if args.mode == "lockstep" else RealtimePlantNode
+    try:
+        stats = node_type(bus, plant, samples=args.samples).run()
+    except TimeoutError as exc:
+        print(f"plant: {exc}", file=sys.stderr)
+        return 4
+    finally:
+        bus.shutdown()
+    write_stats(stats, args.stats)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m plant_sim", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -52,6 +155,23 @@ def build_parser() -> argparse.ArgumentParser:
     step.add_argument("--p-b", type=float, help="initial rod-side pressure [bar]")
     _bench_argument(step)
     step.set_defaults(handler=_step_command)
+
+    linear = sub.add_parser("linear", help="linear model: operating point, transfer functions, margins")
+    linear.add_argument("--x-p", type=float, default=0.0, help="piston position of the linearisation [m]")
+    linear.add_argument("--v-p", type=float, default=0.1, help="piston velocity of the linearisation [m/s]")
+    linear.add_argument("--png", help="write Bode plots (figs 5.3, 5.4, 6.4) into this directory")
+    _bench_argument(linear)
+    linear.set_defaults(handler=_linear_command)
+
+    serve = sub.add_parser("serve", help="the plant as the bench on a CAN bus (valve driver + transducers)")
+    serve.add_argument("--bus", required=True, help="socketcan:CHANNEL or remote:URL (the fallback bus)")
+    serve.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    serve.add_argument("--rate-hz", type=float, default=1000.0, help="sample rate = control rate [Hz]")
+    serve.add_argument("--samples", type=int, help="stop after this many periods (default: until SIGTERM)")
+    serve.add_argument("--supply-bar", type=float, help="supply pressure [bar] (default: the bench file's)")
+    serve.add_argument("--stats", help="write the run's statistics (JSON) here instead of stdout")
+    _bench_argument(serve)
+    serve.set_defaults(handler=_serve_command)
 
     return parser
 

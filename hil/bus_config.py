@@ -1,0 +1,87 @@
+"""Which CAN bus to use: ``auto``, ``socketcan:CHANNEL`` or ``remote:URL``, behind one factory.
+
+SocketCAN (vcan0 for HIL on a Linux PC, can0 on the rig) and the fallback bus (python-can-remote's
+server running python-can's ``virtual`` bus on 127.0.0.1) differ only in this configuration: the
+nodes open whatever :func:`open_bus` gives them.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+
+DEFAULT_VCAN = "vcan0"
+_IFF_UP = 0x1
+
+
+class BusConfigError(ValueError):
+    """A bus specification that cannot be understood."""
+
+
+@dataclass(frozen=True)
+class BusSpec:
+    """A CAN bus: ``interface`` is 'socketcan' or 'remote' (the fallback); ``channel`` its name/URL."""
+
+    interface: str
+    channel: str
+
+    def __str__(self) -> str:
+        return f"{self.interface}:{self.channel}"
+
+    @property
+    def is_fallback(self) -> bool:
+        return self.interface == "remote"
+
+
+def parse_bus(text: str) -> BusSpec | None:
+    """Parse a ``--bus`` value; ``auto`` gives None (decided by :func:`resolve_auto`)."""
+    if text == "auto":
+        return None
+    kind, sep, rest = text.partition(":")
+    if not sep or not rest:
+        raise BusConfigError(f"bus {text!r}: expected auto, socketcan:CHANNEL or remote:URL")
+    if kind == "socketcan":
+        return BusSpec("socketcan", rest)
+    if kind == "remote":
+        url = rest if "://" in rest else f"ws://{rest}"
+        host = url.split("://", 1)[1].split("/", 1)[0].rsplit(":", 1)[0]
+        if host not in ("127.0.0.1", "localhost", "[::1]"):
+            raise BusConfigError(f"bus {text!r}: the fallback bus is loopback only (127.0.0.1)")
+        return BusSpec("remote", url)
+    raise BusConfigError(f"bus {text!r}: unknown kind {kind!r} (socketcan or remote)")
+
+
+def socketcan_status(channel: str = DEFAULT_VCAN) -> tuple[bool, str]:
+    """(usable, reason): is ``channel`` a SocketCAN interface that exists, is up and opens?"""
+    if not hasattr(os, "uname") or os.uname().sysname != "Linux":
+        return False, "SocketCAN needs Linux"
+    net = Path("/sys/class/net") / channel
+    if not net.exists():
+        return False, f"no network interface {channel} (kernel without CAN, or `make vcan` not run)"
+    try:
+        flags = int((net / "flags").read_text().strip(), 16)
+    except (OSError, ValueError):
+        flags = 0
+    if not flags & _IFF_UP:
+        return False, f"{channel} exists but is down (ip link set up {channel})"
+    try:
+        bus = can.Bus(interface="socketcan", channel=channel)
+    except (OSError, can.CanError) as exc:
+        return False, f"{channel} does not open as SocketCAN: {exc}"
+    bus.shutdown()
+    return True, f"{channel} is up"
+
+
+def open_bus(spec: BusSpec, **kwargs) -> can.BusABC:
+    """Open ``spec`` with python-can; raises can.CanInitializationError with the cause chained."""
+    try:
+        if spec.interface == "socketcan":
+            return can.Bus(interface="socketcan", channel=spec.channel, **kwargs)
+        return can.Bus(interface="remote", channel=spec.channel, **kwargs)
+    except can.CanInitializationError:
+        raise
+    except Exception as exc:  # the remote client raises plain socket/protocol errors
+        raise can.CanInitializationError(f"cannot open CAN bus {spec}: {exc}") from exc
