@@ -80,8 +80,13 @@ def main(argv: list[str] | None = None) -> int:
     except can.CanError as exc:
         print(f"firmware: error: {exc}", file=sys.stderr)
         return 3
+    from hil.scheduling import no_gc_pauses, raise_priority
+
+    if args.mode == "realtime":
+        print(f"firmware: {raise_priority()}", file=sys.stderr)
     try:
-        return FirmwareNode(bus, config, mode=args.mode, fixed_point=args.fixed_point).run()
+        with no_gc_pauses():
+            return FirmwareNode(bus, config, mode=args.mode, fixed_point=args.fixed_point).run()
     finally:
         bus.shutdown()
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from dbc import BenchCodec, FrameError, SampleAssembler, TransducerSample, ValveCommand
 from dbc.frames import SAMPLE_INDEX_MODULO, SensorForce, SensorHydraulic, SensorMotion
-from hil.busload import frame_bits_worst_case
+from hil.busload import bus_load, frame_bits_worst_case
 from hil.closed_loop import Trace
 from hil.scenarios import Scenario
 
@@ -44,7 +44,8 @@ class BusRecord:
     commands: dict[int, ValveCommand]  # the first command answering k
     command_time: dict[int, float]  # its bus time [s]
     frames: int
-    frame_bits: int  # worst-case bits of the recorded frames, repeats of a sample or command left out
+    loop_bits: int  # worst-case bits of the sensor frames and commands (repeats left out)
+    other_bits: int  # worst-case bits of every other frame (status, bench PC, bad frames)
     frame_errors: int
     repeats: int  # samples published again (lockstep, while the answer was awaited)
     first_enabled: int | None  # the sample the loop started at
@@ -65,14 +66,14 @@ def read_record(messages: list[can.Message], codec: BenchCodec | None = None) ->
     command_time: dict[int, float] = {}
     bits = errors = 0
     first_enabled = None
-    sensor_bits = repeats = 0
+    sensor_bits = repeats = other_bits = 0
     for msg in messages:
         frame_bits = frame_bits_worst_case(len(msg.data), extended=msg.is_extended_id)
         try:
             frame = codec.decode(msg, check_counter=False)
         except FrameError:
             errors += 1
-            bits += frame_bits
+            other_bits += frame_bits
             continue
         if isinstance(frame, (SensorHydraulic, SensorMotion, SensorForce)):
             sensor_bits += frame_bits  # counted once the sample is known to be new
@@ -100,9 +101,10 @@ def read_record(messages: list[can.Message], codec: BenchCodec | None = None) ->
                 if frame.enable and first_enabled is None:
                     first_enabled = k
         else:
-            bits += frame_bits
+            other_bits += frame_bits
     return BusRecord(samples=samples, sample_time=sample_time, commands=commands, command_time=command_time,
-                     frames=len(messages), frame_bits=bits, frame_errors=errors, repeats=repeats,
+                     frames=len(messages), loop_bits=bits, other_bits=other_bits, frame_errors=errors,
+                     repeats=repeats,
                      first_enabled=first_enabled)
 
 
@@ -141,13 +143,19 @@ def trace_of(record: BusRecord, scenario: Scenario, *, law: str, dt: float, supp
     )
 
 
-def bus_load_percent(record: BusRecord, *, dt: float, bitrate: int = 1_000_000) -> float:
-    """Worst-case load the recorded traffic puts on the bus at the nominal loop rate [%].
+def bus_load_percent(record: BusRecord, *, dt: float, mode: str, bitrate: int = 1_000_000) -> float:
+    """Worst-case bus load of the run at the nominal loop rate [%].
 
-    The frames of the run over its length in control periods (a lockstep run's wall time is
-    arbitrary; its frames per period are what the bench would see).
+    Realtime: every recorded frame over the run's bus time. Lockstep: the wall time is the host's,
+    not the bench's, so the loop's frames count per control period and the frames that are sent
+    on a clock (status, bench PC) at the rates the DBC gives them.
     """
     periods = len(record.commands)
     if periods == 0:
         return 0.0
-    return 100.0 * record.frame_bits / (periods * dt * bitrate)
+    if mode == "realtime":
+        times = list(record.sample_time.values()) + list(record.command_time.values())
+        span = max(times) - min(times) + dt
+        return 100.0 * (record.loop_bits + record.other_bits) / (span * bitrate)
+    clocked = sum(f.percent for f in bus_load().frames if f.cycle_s > dt * 1.0001)
+    return 100.0 * record.loop_bits / (periods * dt * bitrate) + clocked

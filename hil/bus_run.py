@@ -83,11 +83,17 @@ class _Recorder(can.Listener):
 
 
 class _BenchPC(threading.Thread):
-    """BenchCommand + BenchReference every 100 ms (the heartbeat) on its own bus connection."""
+    """BenchCommand + BenchReference every 100 ms (the heartbeat), on the recorder's connection.
 
-    def __init__(self, bus: can.BusABC, command: BenchCommand, reference: BenchReference):
+    A bus does not hand a node its own frames, so each one sent is also given to ``listeners``
+    (the recorder and the log): the record holds every frame of the run. One connection fewer
+    also spares the fallback server a client to feed.
+    """
+
+    def __init__(self, bus: can.BusABC, command: BenchCommand, reference: BenchReference,
+                 listeners: list[can.Listener]):
         super().__init__(name="bench-pc", daemon=True)
-        self.bus, self.command, self.reference = bus, command, reference
+        self.bus, self.command, self.reference, self.listeners = bus, command, reference, listeners
         self.codec = BenchCodec()
         self._stop_event = threading.Event()
         self.error: Exception | None = None
@@ -95,8 +101,12 @@ class _BenchPC(threading.Thread):
     def run(self) -> None:
         while not self._stop_event.is_set():
             try:
-                self.bus.send(self.codec.encode(self.reference))
-                self.bus.send(self.codec.encode(self.command))
+                for value in (self.reference, self.command):
+                    msg = self.codec.encode(value)
+                    self.bus.send(msg)
+                    msg.timestamp = time.time()
+                    for listener in self.listeners:
+                        listener.on_message_received(msg)
             except can.CanError as exc:
                 self.error = exc
                 return
@@ -152,10 +162,11 @@ def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "loc
     recorder = _Recorder(codec)
     with ProcessGroup() as children:
         previous_term = signal.signal(signal.SIGTERM, _raise_interrupt)
-        notifier = logger = rec_bus = pc_bus = bench_pc = None
+        notifier = logger = rec_bus = bench_pc = None
         try:
             if spec is None:
-                server = children.python("can-server", "hil.fallback_bus", stdout=_PIPE)
+                server = children.python("can-server", "hil.fallback_bus",
+                                         *(["--realtime"] if mode == "realtime" else []), stdout=_PIPE)
                 url = _first_line(server.proc, timeout=20.0)
                 if not url.startswith("ws://"):
                     children.check()
@@ -174,8 +185,7 @@ def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "loc
             if fixed_point:
                 fw_args.append("--fixed-point")
             firmware = children.python("firmware", "firmware_py", *fw_args)
-            pc_bus = open_bus(spec)
-            bench_pc = _BenchPC(pc_bus, command, reference)
+            bench_pc = _BenchPC(rec_bus, command, reference, listeners)
             bench_pc.start()
             _wait_for(lambda: recorder.status is not None and recorder.status.state in ("running", "fault"),
                       children, timeout=30.0, what="the firmware to report 'running'")
@@ -209,9 +219,8 @@ def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "loc
                 notifier.stop()
             if logger is not None:
                 logger.stop()
-            for b in (rec_bus, pc_bus):
-                if b is not None:
-                    b.shutdown()
+            if rec_bus is not None:
+                rec_bus.shutdown()
 
     record = read_record(recorder.messages, codec)
     bench = load_bench(scenario.bench_file)
@@ -226,7 +235,7 @@ def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "loc
         mode=mode,
         frames=record.frames,
         frame_errors=record.frame_errors,
-        bus_load_percent=round(bus_load_percent(record, dt=dt), 3),
+        bus_load_percent=round(bus_load_percent(record, dt=dt, mode=mode), 3),
         latency_ms_median=_round(float(np.median(latencies))) if latencies.size else math.nan,
         latency_ms_p99=_round(float(np.percentile(latencies, 99))) if latencies.size else math.nan,
         deadline_misses=int(misses),

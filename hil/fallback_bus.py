@@ -55,7 +55,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m hil.fallback_bus", description=__doc__.splitlines()[0])
     parser.add_argument("--port", type=int, default=0, help="TCP port on 127.0.0.1 (0 = a free one)")
     parser.add_argument("--channel", default="hil", help="virtual bus channel name")
+    parser.add_argument("--realtime", action="store_true", help="raise the server's CPU priority (root)")
     args = parser.parse_args(argv)
+    if args.realtime:
+        from hil.scheduling import raise_priority
+
+        print(f"can-server: {raise_priority()}", file=sys.stderr)
     import logging
 
     logging.getLogger("can_remote").setLevel(logging.WARNING)

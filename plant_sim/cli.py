@@ -129,10 +129,15 @@ def _serve_command(args: argparse.Namespace) -> int:
     except can.CanError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 3
+    from hil.scheduling import no_gc_pauses, raise_priority
+
     plant = PlantSimulator(bench, dt=1.0 / args.rate_hz)
     node_type = LockstepPlantNode if args.mode == "lockstep" else RealtimePlantNode
+    if args.mode == "realtime":
+        print(f"plant: {raise_priority()}", file=sys.stderr)
     try:
-        stats = node_type(bus, plant, samples=args.samples).run()
+        with no_gc_pauses():
+            stats = node_type(bus, plant, samples=args.samples).run()
     except TimeoutError as exc:
         print(f"plant: {exc}", file=sys.stderr)
         return 4
