@@ -91,10 +91,14 @@ def _sensors_at(trace, k, bench):
                         v_p=trace.v_p[k], x_v=trace.x_v[k], f_cell=trace.f_cell[k])
 
 
-def test_realtime_run_reports_its_timing(bus):
+def test_realtime_run_reports_its_timing(bus, capsys):
     result = run_on_bus(get_scenario("ff-sine"), bus=bus, mode="realtime", duration_s=1.0,
                         announce=lambda _: None)
     m = result.metrics
+    with capsys.disabled():
+        print(f"\n  realtime 1 s on {m['bus']}: loop {m['loop_rate_hz']} Hz, latency median "
+              f"{m['latency_ms_median']} ms, p99 {m['latency_ms_p99']} ms, deadline misses {m['deadline_misses']}, "
+              f"mean error {m['mean_abs_error_n']:.0f} N")
     assert m["mode"] == "realtime" and m["samples"] == 1000
     # Reported, not judged: a shared or emulated machine sets the figures (make bench records them).
     assert 0.0 < m["loop_rate_hz"] < 1100.0
