@@ -6,7 +6,7 @@ become integers only at its boundary (the sample and the reference in ``step``, 
 constants at construction); :meth:`FixedPointForceController.step_q` is the law on integers only.
 Every signal has a fixed Q format (value = integer * 2^-frac; FIXED_POINT.md has the table):
 pressures Pa Q0, forces N Q8, dF/dt N/s Q2, x_p m Q28, v_p m/s Q27, x_v Q28, u_v Q30, flows m^3/s
-Q34 (the lead's state Q31), sqrt(dp) Q15, chamber volumes int64 Q48.
+Q36 (the lead's state Q31), sqrt(dp) Q15, chamber volumes int64 Q48.
 
 Constants are :class:`QConst` (an int32 mantissa in [2^30, 2^31) and a power-of-two exponent).
 State is int32; products are 32 x 32 -> 64 bits (:func:`mul32`) except the back-calculation's and
@@ -222,14 +222,14 @@ X_FRAC = 28  # m
 V_FRAC = 27  # m/s
 XV_FRAC = 28  # spool, normalised
 U_FRAC = 30  # valve signal, normalised
-Q_FRAC = 34  # m^3/s
+Q_FRAC = 36  # m^3/s
 Q_MODEL_FRAC = 31  # m^3/s, the feed-forward's previous model flow (state of the lead): +-1 m^3/s
 VOLW_FRAC = 48  # m^3, int64 (chamber volumes of the feed-forward)
 SQRT_FRAC = 15  # sqrt(Pa)
 DROP_EXTRA = 4  # extra fraction bits inside the compensator-2 drop, rounded once to Pa
 
 ONE_U = 1 << U_FRAC
-FLOW_MAX = INT32_MAX  # the flow state's range, Q34: 0.125 m^3/s
+FLOW_MAX = INT32_MAX  # the flow state's range, Q36: 0.03125 m^3/s (1875 l/min)
 
 
 def _refuse(key: str, problem: str) -> None:
@@ -254,9 +254,9 @@ def check_fixed_point_ranges(config: ControllerConfig) -> None:
     if config.dp_min < 1.0:
         _refuse("compensator.dp_min_bar", f"{config.dp_min:g} Pa < 1 Pa, the pressure lsb")
     q_full_max = config.k_vc * math.sqrt(max(4.0 * lim.pressure, config.dp_min))
-    if q_full_max > from_q(FLOW_MAX, Q_FRAC) / 2.0:
+    if q_full_max > 0.9 * from_q(FLOW_MAX, Q_FRAC):
         _refuse("compensator.k_vc_ratio", f"full-open flow k_vC sqrt(dp) up to {q_full_max:g} m^3/s "
-                "> 0.0625 m^3/s (int32 m^3/s Q34)")
+                "> 0.028 m^3/s (int32 m^3/s Q36)")
 
 
 # Block floating point for the feed-forward, whose terms span many decades and whose relative error
@@ -331,7 +331,7 @@ class FixedPointForceController:
 
     Same API as :class:`firmware_py.force_loop.ForceController`: ``reset(f_measured=0.0)``,
     ``step(sample, f_ref, f_ref_rate=0.0) -> ControlOutput`` (floats in and out), plus the integer
-    state as attributes (``integrator_q``: Q30 for law "pi", Q34 m^3/s otherwise; ``u_prev_q``: Q30).
+    state as attributes (``integrator_q``: Q30 for law "pi", Q36 m^3/s otherwise; ``u_prev_q``: Q30).
     """
 
     def __init__(self, config: ControllerConfig):
@@ -430,7 +430,7 @@ class FixedPointForceController:
     def step_q(self, *, p_a: int, p_b: int, p_s: int, p_t: int, x_p: int, v_p: int, x_v: int,
                f_cell: int, f_ref: int, f_ref_rate: int) -> tuple[int, int, int, int, int, int, int]:
         """The control law on Q-format integers -> (u_v Q30, u_unsat Q30, F_fb Q8, error Q8,
-        Q_ref Q34, Q_ff Q34, branch). Updates integrator_q and u_prev_q."""
+        Q_ref Q36, Q_ff Q36, branch). Updates integrator_q and u_prev_q."""
         if self._cell_feedback:
             f_fb = f_cell
         else:  # F_L = A_A p_A - A_B p_B, eq 4.25, both terms to Q8 N
@@ -461,7 +461,7 @@ class FixedPointForceController:
         q_ff = 0
         if self._feed_forward:  # Q_ff = Q_model + (lead / T_s) (Q_model - Q_model,prev)
             r = self._flow_ratio_pf(branch, dp, y, e, p_b, p_s, p_t) if self._two_chamber else None
-            q_model = self._feed_forward_q(x_p, v_p, f_ref_rate, r)  # int64 Q34
+            q_model = self._feed_forward_q(x_p, v_p, f_ref_rate, r)  # int64 Q36
             stored = sat32(shr_round(q_model, Q_FRAC - Q_MODEL_FRAC))  # the state: int32 Q31
             q_prev = q_model if self.q_model_prev_q is None else self.q_model_prev_q << (Q_FRAC - Q_MODEL_FRAC)
             q_ff = add64(q_model, mul_q64(q_model - q_prev, self._lead_per_dt, Q_FRAC, Q_FRAC))
@@ -469,8 +469,8 @@ class FixedPointForceController:
         integral = add64(self.integrator_q, mul_q(error, self._dt_ki, F_FRAC, Q_FRAC))
         q_ref = add64(add64(q_ff, mul_q(error, self._kp, F_FRAC, Q_FRAC)), integral)
 
-        q_full = mul_q(_sqrt_q15(dp, y, e), self._k_vc, SQRT_FRAC, Q_FRAC)  # k_vC sqrt(dp), Q34
-        # u = Q_ref / (k_vC sqrt(dp)) = Q_ref (1/sqrt(dp)) (1/k_vC): Q_ref y 2^-30 is Q(4 + e).
+        q_full = mul_q(_sqrt_q15(dp, y, e), self._k_vc, SQRT_FRAC, Q_FRAC)  # k_vC sqrt(dp), Q36
+        # u = Q_ref / (k_vC sqrt(dp)) = Q_ref (1/sqrt(dp)) (1/k_vC): Q_ref y 2^-30 is Q(Q_FRAC - 30 + e).
         qy = sat32(shr_round(mul32(sat32(q_ref), y), 30))
         u_unsat = mul_q(qy, self._inv_k_vc, Q_FRAC - 30 + e, U_FRAC)
         if u_unsat > ONE_U:
@@ -501,7 +501,7 @@ class FixedPointForceController:
         return dp if dp > self._dp_min else self._dp_min
 
     def _feed_forward_q(self, x_p: int, v_p: int, f_ref_rate: int, r: tuple[int, int] | None) -> int:
-        """Q_model [Q34], the flow into chamber A that makes dF_L/dt = dF_ref/dt (see
+        """Q_model [Q36], the flow into chamber A that makes dF_L/dt = dF_ref/dt (see
         ForceController.feed_forward), with both sides multiplied by V_A V_B / beta:
 
             Q = (dF/dt V_A V_B / beta - v_p (A_A^2 V_B + A_B^2 V_A)) / (A_A V_B + r A_B V_A)

@@ -32,6 +32,7 @@ from dbc import (
     BenchCommand,
     BenchReference,
     ControllerStatus,
+    EncodeError,
     FrameError,
     SampleAssembler,
     TransducerSample,
@@ -48,11 +49,15 @@ FAULT_SENSOR_RANGE = 3
 FAULT_NON_FINITE = 4
 FAULT_BENCH_PC_TIMEOUT = 5
 FAULT_CONFIG = 7
+FAULT_OTHER = 255  # an internal error: out of sequence sample, an exception in the loop
 _CONTROL_FAULTS = {FAULT_NOT_FINITE: FAULT_NON_FINITE, FAULT_OUT_OF_RANGE: FAULT_SENSOR_RANGE}
 
 SENSOR_TIMEOUT_PERIODS = 3  # issue 4: no valid sample for 3 periods -> u_v = 0 and a fault
 STATUS_EVERY_SAMPLES = 10  # ControllerStatus at 100 Hz with a 1 kHz loop (its DBC cycle time)
 STATUS_IDLE_PERIOD_S = 0.1  # at least this often, also without samples (before the plant runs)
+LOCKSTEP_PEER_TIMEOUT_S = 5.0  # lockstep: only a dead peer is a timeout
+BENCH_PC_TIMEOUT_S = 0.5  # realtime: five BenchCommand periods
+LOG_FIRST_ERRORS, LOG_EVERY_ERRORS = 20, 1000  # dropped-frame messages: the first ones, then a count
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -65,10 +70,10 @@ class Timeouts:
     @classmethod
     def for_mode(cls, mode: str, dt: float) -> "Timeouts":
         if mode == "realtime":
-            return cls(sensor_s=SENSOR_TIMEOUT_PERIODS * dt, bench_pc_s=0.5)
+            return cls(sensor_s=SENSOR_TIMEOUT_PERIODS * dt, bench_pc_s=BENCH_PC_TIMEOUT_S)
         # Lockstep: the plant waits for us, so time between samples is the host's, not the
         # bench's; only a dead peer is caught here (missing samples are caught by index).
-        return cls(sensor_s=5.0, bench_pc_s=5.0)
+        return cls(sensor_s=LOCKSTEP_PEER_TIMEOUT_S, bench_pc_s=LOCKSTEP_PEER_TIMEOUT_S)
 
 
 class FirmwareNode:
@@ -98,6 +103,7 @@ class FirmwareNode:
         self.frame_errors = 0
         self.samples = 0
         self._stop = False
+        self._enable_was_low = True  # arming needs a rising edge of Enable (none yet: armed by the first)
         now = time.monotonic()
         self._last_sample_time = now
         self._last_bench_time = now
@@ -112,23 +118,28 @@ class FirmwareNode:
         """Serve until SIGINT/SIGTERM; then valve to 0, a last status frame, exit status 0."""
         signal.signal(signal.SIGTERM, self.request_stop)
         signal.signal(signal.SIGINT, self.request_stop)
-        self._send_status()
-        while not self._stop:
-            msg = self.bus.recv(timeout=0.05 if self.state != "running" else self.timeouts.sensor_s / 2)
-            now = time.monotonic()
-            if msg is not None:
-                self.handle(msg, now)
-            self.check_timeouts(now)
-            if now - self._last_status_time >= STATUS_IDLE_PERIOD_S:  # no samples: keep reporting
-                self._send_status()
-        self.shutdown()
-        return 0
+        status = 0
+        try:
+            self._send_status()
+            while not self._stop:
+                msg = self.bus.recv(timeout=0.05 if self.state != "running" else self.timeouts.sensor_s / 2)
+                now = time.monotonic()
+                if msg is not None:
+                    self.handle(msg, now)
+                self.check_timeouts(now)
+                if now - self._last_status_time >= STATUS_IDLE_PERIOD_S:  # no samples: keep reporting
+                    self._send_status()
+        except Exception as exc:  # a bug must still end in the safe state, and say so
+            self._fault(FAULT_OTHER, f"internal error: {exc.__class__.__name__}: {exc}")
+            status = 1
+        finally:
+            self.shutdown()
+        return status
 
     def shutdown(self) -> None:
         """Valve to 0 (driver disabled) and a 'stopped' status, as the last frames sent."""
         self.state = "stopped"
-        index = 0 if self.last_index is None else self.last_index
-        self._send(ValveCommand(u_v=0.0, enable=False, sample_index=index % SAMPLE_INDEX_MODULO))
+        self._command_safe()
         self._send_status()
 
     # -- frames ------------------------------------------------------------------------------------
@@ -137,7 +148,7 @@ class FirmwareNode:
             frame = self.codec.decode(msg)
         except FrameError as exc:
             self.frame_errors += 1
-            if self.frame_errors <= 20 or self.frame_errors % 1000 == 0:
+            if self.frame_errors <= LOG_FIRST_ERRORS or self.frame_errors % LOG_EVERY_ERRORS == 0:
                 print(f"firmware: dropped a frame ({self.frame_errors} so far): {exc}", file=self.log)
             if exc.frame in ("SensorHydraulic", "SensorMotion", "SensorForce"):
                 self.assembler.clear()
@@ -154,22 +165,38 @@ class FirmwareNode:
                 self.on_sample(sample)
         elif isinstance(frame, BenchCommand):
             self._last_bench_time = now
-            self.on_bench_command(frame)
+            self.on_bench_command(frame, now)
         elif isinstance(frame, BenchReference):
             self.bench_reference = frame
 
-    def on_bench_command(self, cmd: BenchCommand) -> None:
+    def on_bench_command(self, cmd: BenchCommand, now: float) -> None:
+        """Enable arms on a rising edge only: after a fault reset (or a disable) the bench PC must
+        send Enable = 0 once before Enable = 1 runs the loop again."""
         self.bench_command = cmd
         if cmd.reset_fault and self.state == "fault":
             self.state, self.fault_code = "standby", 0
+            self._enable_was_low = False
             print("firmware: fault reset by the bench PC", file=self.log)
-        if not cmd.enable and self.state == "running":
-            self.state = "standby"
-            print("firmware: disabled by the bench PC", file=self.log)
-        elif cmd.enable and self.state == "standby":
-            self._arm(cmd)
+        if not cmd.enable:
+            self._enable_was_low = True
+            if self.state == "running":
+                self._enter_standby("disabled by the bench PC")
+        elif self.state == "standby" and self._enable_was_low:
+            self._enable_was_low = False
+            self._arm(cmd, now)
 
-    def _arm(self, cmd: BenchCommand) -> None:
+    def _enter_standby(self, why: str) -> None:
+        self.state = "standby"
+        print(f"firmware: {why}; valve to 0", file=self.log)
+        self._command_safe()
+
+    def _command_safe(self) -> None:
+        """Valve to 0, driver disabled, now; also the answer to a repeat of the last sample."""
+        index = 0 if self.last_index is None else self.last_index
+        self.last_command = ValveCommand(u_v=0.0, enable=False, sample_index=index % SAMPLE_INDEX_MODULO)
+        self._send(self.last_command)
+
+    def _arm(self, cmd: BenchCommand, now: float) -> None:
         """Enable: build the law the bench PC selected; it starts at the next sample."""
         try:
             self.config = self.base_config.with_changes(law=cmd.law, switch=cmd.switch, feedback=cmd.feedback)
@@ -183,7 +210,7 @@ class FirmwareNode:
             return
         self.k0 = None
         self.state = "running"
-        self._last_sample_time = time.monotonic()
+        self._last_sample_time = now
         print(f"firmware: enabled, law {cmd.law}, reference {cmd.reference_mode}", file=self.log)
 
     def on_sample(self, sample: TransducerSample) -> None:
@@ -193,19 +220,20 @@ class FirmwareNode:
             return
         if self.state == "running" and self.k0 is not None and self.last_index is not None:
             gap = index - self.last_index - 1
-            if gap >= SENSOR_TIMEOUT_PERIODS:
+            if gap < 0:
+                self.last_index = index
+                self._fault(FAULT_OTHER, f"sample {index} out of sequence after sample {index - gap - 1}")
+            elif gap >= SENSOR_TIMEOUT_PERIODS:
                 self._fault(FAULT_SENSOR_TIMEOUT, f"{gap} sensor samples missing before sample {index}")
         self.last_index = index
         self.samples += 1
         wire = sample.sample_index
-        if self.state != "running":
-            self.last_command = ValveCommand(u_v=0.0, enable=False, sample_index=wire)
-        else:
-            self.last_command = ValveCommand(u_v=self._control(sample, index), enable=self.state == "running",
-                                             sample_index=wire)
-            if self.state != "running":  # the step latched a fault
-                self.last_command = ValveCommand(u_v=0.0, enable=False, sample_index=wire)
-        self._send(self.last_command)
+        u_v = self._control(sample, index) if self.state == "running" else 0.0
+        if self.state == "running":
+            self.last_command = ValveCommand(u_v=u_v, enable=True, sample_index=wire)
+            self._send(self.last_command)
+        else:  # standby, or the step latched a fault
+            self._command_safe()
         if self.samples % STATUS_EVERY_SAMPLES == 0:
             self._send_status()
 
@@ -224,7 +252,10 @@ class FirmwareNode:
         out = self.controller.step(sensors, f_ref, f_ref_rate)
         self.last_output, self._f_ref = out, f_ref
         if out.fault != FAULT_NONE:
-            self._fault(_CONTROL_FAULTS.get(out.fault, 255), f"control step fault {out.fault} at sample {index}")
+            self._fault(_CONTROL_FAULTS.get(out.fault, FAULT_OTHER), f"control step fault {out.fault} at sample {index}")
+            return 0.0
+        if not -1.0 <= out.u_v <= 1.0:  # NaN fails this too: the last guard before the valve
+            self._fault(FAULT_OTHER, f"control step gave u_v = {out.u_v!r} at sample {index}")
             return 0.0
         return out.u_v
 
@@ -248,9 +279,7 @@ class FirmwareNode:
             return
         self.state, self.fault_code = "fault", code
         print(f"firmware: FAULT {code}: {why}; valve to 0", file=self.log)
-        index = 0 if self.last_index is None else self.last_index
-        self.last_command = ValveCommand(u_v=0.0, enable=False, sample_index=index % SAMPLE_INDEX_MODULO)
-        self._send(self.last_command)
+        self._command_safe()
         self._send_status()
 
     # -- sending -----------------------------------------------------------------------------------
@@ -264,7 +293,15 @@ class FirmwareNode:
 
     def _send(self, value) -> None:
         try:
-            self.bus.send(self.codec.encode(value))
+            msg = self.codec.encode(value)
+        except EncodeError as exc:  # refused by the DBC's strict encoding
+            print(f"firmware: cannot encode {type(value).__name__}: {exc}", file=self.log)
+            if not isinstance(value, ValveCommand) or (value.u_v == 0.0 and not value.enable):
+                return
+            value = ValveCommand(u_v=0.0, enable=False, sample_index=value.sample_index)
+            msg = self.codec.encode(value)
+        try:
+            self.bus.send(msg)
         except can.CanError as exc:
             print(f"firmware: cannot send {type(value).__name__}: {exc}", file=self.log)
 

@@ -453,6 +453,7 @@ mount -t tmpfs -o mode=0755 tmpfs /mnt/rw || fail "mount tmpfs for the overlay"
 mkdir -p /mnt/rw/upper /mnt/rw/work
 mount -t overlay -o lowerdir=/mnt/lower,upperdir=/mnt/rw/upper,workdir=/mnt/rw/work overlay \\
     /newroot || fail "mount the overlay root"
+# /tmp stays the overlay's (host files visible, writes in RAM): the caller may work in /tmp.
 for d in proc sys dev tmp run; do mkdir -p /newroot/$d; done
 mount -t proc proc /newroot/proc
 mount -t sysfs sysfs /newroot/sys
@@ -460,7 +461,6 @@ mount -t devtmpfs devtmpfs /newroot/dev
 mkdir -p /newroot/dev/pts /newroot/dev/shm
 mount -t devpts devpts /newroot/dev/pts
 mount -t tmpfs -o mode=1777 tmpfs /newroot/dev/shm
-mount -t tmpfs -o mode=1777 tmpfs /newroot/tmp
 mount -t tmpfs -o mode=0755 tmpfs /newroot/run
 cp /command.sh /newroot/run/vcan-vm-command.sh || fail "copy the command script"
 report "stage run"

@@ -41,6 +41,7 @@ class PlantNodeStats:
     frame_errors: int = 0
     stale_commands: int = 0  # commands answering another sample than the current one
     overruns: int = 0  # realtime: periods where the plant itself started late
+    driver_timeouts: int = 0  # realtime: times the valve driver closed the valve for lack of commands
     wall_s: float = 0.0
     loop_rate_hz: float = 0.0
     latencies_s: list[float] = field(default_factory=list, repr=False)
@@ -139,8 +140,15 @@ class LockstepPlantNode(_PlantNode):
         return stats
 
 
+DRIVER_TIMEOUT_PERIODS = 3  # the valve driver's watchdog: no valid command for this long -> u_v = 0
+
+
 class RealtimePlantNode(_PlantNode):
-    """The wall clock sets the pace; late commands are not waited for (the driver holds)."""
+    """The wall clock sets the pace; late commands are not waited for (the driver holds them).
+
+    The valve driver has a watchdog, as a real one does: without any valid command for
+    ``DRIVER_TIMEOUT_PERIODS`` periods (a dead or hung controller) it closes the valve, u_v = 0.
+    """
 
     def run(self) -> PlantNodeStats:
         self._install_signals()
@@ -150,8 +158,10 @@ class RealtimePlantNode(_PlantNode):
         k = 0
         sent_at = self.publish(k)
         answered = False
+        silent_periods = 0
         while not self._stop and (self.samples is None or k < self.samples):
             due = start + (k + 1) * dt
+            got_command = False
             while True:  # read what arrives until the period is due (at least one look)
                 remaining = due - time.monotonic()
                 msg = self.bus.recv(timeout=max(remaining, 0.0))
@@ -163,6 +173,7 @@ class RealtimePlantNode(_PlantNode):
                 if cmd is None:
                     continue
                 self.u_v = self.valve_signal(cmd)  # the driver applies the newest command it gets
+                got_command = True
                 if cmd.sample_index == k % SAMPLE_INDEX_MODULO and not answered:
                     answered = True
                     stats.commands += 1
@@ -171,6 +182,13 @@ class RealtimePlantNode(_PlantNode):
                     stats.stale_commands += 1
             if not answered:
                 stats.deadline_misses += 1  # hold the last command, as the valve driver does
+            silent_periods = 0 if got_command else silent_periods + 1
+            if silent_periods == DRIVER_TIMEOUT_PERIODS:
+                stats.driver_timeouts += 1
+                print(f"plant: valve driver watchdog: no command for {silent_periods} periods; valve to 0",
+                      file=self.log)
+            if silent_periods >= DRIVER_TIMEOUT_PERIODS:
+                self.u_v = 0.0
             if time.monotonic() - due > dt:
                 stats.overruns += 1
             self.plant.step(self.u_v)

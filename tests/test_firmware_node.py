@@ -1,7 +1,8 @@
 """The firmware node's safety behaviour, frame by frame, on python-can's in-process virtual bus.
 
 The node's timeouts take the time as an argument (``handle(msg, now)``, ``check_timeouts(now)``),
-so these tests set the clock; no test waits for real time.
+so these tests set the clock; no test waits for real time. Only ``run()``, the outer loop, reads
+the clock itself.
 """
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ from __future__ import annotations
 import io
 import itertools
 import math
+import time
 
 import can
 import pytest
@@ -188,3 +190,64 @@ def test_firmware_cli_refuses_a_broken_config_naming_the_key(tmp_path):
                              str(broken)], capture_output=True, text=True, timeout=60)
     assert result.returncode == 2
     assert "rate_hz" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_disabling_the_loop_commands_valve_zero_at_once_and_for_repeats(rig, bench):
+    node, bus, codec = rig
+    _enable(node, bus, codec)
+    for k in range(3):
+        _deliver(node, bus, codec.encode_sensors(_rest_sample(bench, k, p_a=60e5)), now=0.001 * k)
+    assert _commands(_sent(bus, codec))[-1].u_v != 0.0  # the loop was pushing
+    _deliver(node, bus, [codec.encode(BenchCommand(enable=False, law="pi"))], now=0.003)
+    assert _commands(_sent(bus, codec)) == [ValveCommand(u_v=0.0, enable=False, sample_index=2)]
+    _deliver(node, bus, codec.encode_sensors(_rest_sample(bench, 2, p_a=60e5)), now=0.004)  # a repeat
+    assert _commands(_sent(bus, codec)) == [ValveCommand(u_v=0.0, enable=False, sample_index=2)]
+    assert node.state == "standby"
+
+
+def test_a_sample_index_going_backwards_is_a_fault_not_a_crash(rig, bench):
+    node, bus, codec = rig
+    _enable(node, bus, codec)
+    for k in (100, 101, 102):
+        _deliver(node, bus, codec.encode_sensors(_rest_sample(bench, k)), now=0.001 * k)
+    _sent(bus, codec)
+    _deliver(node, bus, codec.encode_sensors(_rest_sample(bench, 0)), now=0.2)
+    assert node.state == "fault"
+    assert all(c.u_v == 0.0 and not c.enable for c in _commands(_sent(bus, codec)))
+
+
+def test_after_a_fault_reset_enable_must_go_low_before_the_loop_runs_again(rig, bench):
+    node, bus, codec = rig
+    _enable(node, bus, codec)
+    node.on_sample(_rest_sample(bench, 0, p_a=math.nan))
+    assert node.state == "fault"
+    both = BenchCommand(enable=True, law="pi", reset_fault=True, reference_mode="scenario", scenario_id=1)
+    _deliver(node, bus, [codec.encode(both)], now=0.1)
+    assert node.state == "standby"  # reset, but not re-armed by the same (level) Enable
+    _deliver(node, bus, [codec.encode(BenchCommand(enable=True, law="pi", reference_mode="scenario",
+                                                   scenario_id=1))], now=0.2)
+    assert node.state == "standby"
+    _deliver(node, bus, [codec.encode(BenchCommand(enable=False, law="pi"))], now=0.3)
+    _enable(node, bus, codec, now=0.4)
+    assert node.state == "running"
+
+
+def test_an_exception_in_the_loop_ends_in_valve_zero_and_a_stopped_status(rig, bench):
+    node, bus, codec = rig
+    _enable(node, bus, codec, now=time.monotonic())  # run() reads the real clock
+
+    class BrokenLaw:
+        def reset(self, f_measured=0.0):
+            pass
+
+        def step(self, *args):
+            raise ZeroDivisionError("a bug in the law")
+
+    node.controller = BrokenLaw()
+    for msg in codec.encode_sensors(_rest_sample(bench, 0)):
+        bus.send(msg)
+    assert node.run() == 1
+    frames = _sent(bus, codec)
+    assert _commands(frames)[-1] == ValveCommand(u_v=0.0, enable=False, sample_index=0)
+    assert [f for f in frames if isinstance(f, ControllerStatus)][-1].state == "stopped"
+    assert "ZeroDivisionError" in node.log.getvalue()
