@@ -386,7 +386,6 @@ class FixedPointForceController:
         self.integrator_q = 0
         self.u_prev_q = 0
         self.q_model_prev_q = None  # the feed-forward's previous Q_model (Q31); None: seed on next step
-        self.f_takeover = f_measured
         self.fault = FAULT_NONE if math.isfinite(f_measured) else FAULT_NOT_FINITE
 
     # --- the boundary --------------------------------------------------------------------------

@@ -163,7 +163,6 @@ class ForceController:
         self.integrator = 0.0
         self.u_prev = 0.0
         self._q_model_prev = None  # the first step after a reset seeds it (no derivative kick)
-        self.f_takeover = f_measured
         self.fault = FAULT_NONE if math.isfinite(f_measured) else FAULT_NOT_FINITE
 
     def step(self, sample: SensorSample, f_ref: float, f_ref_rate: float = 0.0) -> ControlOutput:
@@ -176,10 +175,7 @@ class ForceController:
             self.u_prev = 0.0
             return _faulted(fault)
 
-        if self._cell_feedback:
-            f_fb = sample.f_cell
-        else:
-            f_fb = self._area_a * (sample.p_a - self._alpha * sample.p_b)  # eq 4.25
+        f_fb = sample.f_cell if self._cell_feedback else self._area_a * (sample.p_a - self._alpha * sample.p_b)
         error = f_ref - f_fb
         if self._flow_law:
             return self._flow_step(sample, f_ref, f_ref_rate, f_fb, error)
@@ -274,6 +270,17 @@ class ForceController:
         values = (s.p_a, s.p_b, s.p_s, s.p_t, s.x_p, s.v_p, s.x_v, s.f_cell, f_ref, f_ref_rate)
         finite = all(math.isfinite(float(value)) for value in values)
         return FAULT_OUT_OF_RANGE if finite else FAULT_NOT_FINITE
+
+
+def feedback_force(sample: SensorSample, config: ControllerConfig) -> float:
+    """The force the loop controls [N]: F_L = A_A (p_A - alpha p_B) (eq 4.25) or the load cell.
+
+    The very expression of :meth:`ForceController.step` (which keeps it inline, with the
+    constants in slots, for speed): a bumpless start from it gives the step's own feedback.
+    """
+    if config.feedback == "cell":
+        return sample.f_cell
+    return config.area_a * (sample.p_a - config.alpha * sample.p_b)
 
 
 def make_controller(config: ControllerConfig, *, fixed_point: bool = False):

@@ -40,7 +40,14 @@ from dbc import (
 )
 from dbc.frames import SAMPLE_INDEX_MODULO, SensorForce, SensorHydraulic, SensorMotion
 from firmware_py.controller_config import ControllerConfig
-from firmware_py.force_loop import FAULT_NONE, FAULT_NOT_FINITE, FAULT_OUT_OF_RANGE, SensorSample, make_controller
+from firmware_py.force_loop import (
+    FAULT_NONE,
+    FAULT_NOT_FINITE,
+    FAULT_OUT_OF_RANGE,
+    SensorSample,
+    feedback_force,
+    make_controller,
+)
 from firmware_py.reference_programs import ReferenceSelectionError, reference_from_bench
 
 # Fault codes of the DBC's ControllerStatus.FaultCode value table.
@@ -74,6 +81,12 @@ class Timeouts:
         # Lockstep: the plant waits for us, so time between samples is the host's, not the
         # bench's; only a dead peer is caught here (missing samples are caught by index).
         return cls(sensor_s=LOCKSTEP_PEER_TIMEOUT_S, bench_pc_s=LOCKSTEP_PEER_TIMEOUT_S)
+
+
+def sensors_of(sample: TransducerSample) -> SensorSample:
+    """The control step's input from the three sensor frames' sample (both SI)."""
+    return SensorSample(p_a=sample.p_a, p_b=sample.p_b, p_s=sample.p_s, p_t=sample.p_t, x_p=sample.x_p,
+                        v_p=sample.v_p, x_v=sample.x_v, f_cell=sample.f_cell)
 
 
 class FirmwareNode:
@@ -238,11 +251,10 @@ class FirmwareNode:
             self._send_status()
 
     def _control(self, sample: TransducerSample, index: int) -> float:
-        sensors = SensorSample(p_a=sample.p_a, p_b=sample.p_b, p_s=sample.p_s, p_t=sample.p_t, x_p=sample.x_p,
-                               v_p=sample.v_p, x_v=sample.x_v, f_cell=sample.f_cell)
+        sensors = sensors_of(sample)
         if self.k0 is None:  # first sample after enable: bumpless start from the measured force
             self.k0 = index
-            f_start = self._measured_force(sensors)
+            f_start = feedback_force(sensors, self.config)
             if not math.isfinite(f_start):
                 self._fault(FAULT_NON_FINITE, "non-finite force in the first sample")
                 return 0.0
@@ -258,11 +270,6 @@ class FirmwareNode:
             self._fault(FAULT_OTHER, f"control step gave u_v = {out.u_v!r} at sample {index}")
             return 0.0
         return out.u_v
-
-    def _measured_force(self, s: SensorSample) -> float:
-        if self.config.feedback == "cell":
-            return s.f_cell
-        return s.p_a * self.config.area_a - s.p_b * self.config.area_b
 
     # -- timeouts and faults -----------------------------------------------------------------------
     def check_timeouts(self, now: float) -> None:

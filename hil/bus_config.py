@@ -37,7 +37,7 @@ class BusSpec:
 
 
 def parse_bus(text: str) -> BusSpec | None:
-    """Parse a ``--bus`` value; ``auto`` gives None (decided by :func:`resolve_auto`)."""
+    """Parse a ``--bus`` value; ``auto`` gives None (decided by ``hil.bus_run.resolve_bus``)."""
     if text == "auto":
         return None
     kind, sep, rest = text.partition(":")

@@ -16,6 +16,9 @@ import numpy as np
 from dbc import BenchCodec, FrameError, SampleAssembler, TransducerSample, ValveCommand
 from dbc.frames import SAMPLE_INDEX_MODULO, SensorForce, SensorHydraulic, SensorMotion
 from hil.busload import bus_load, frame_bits_worst_case
+from firmware_py.controller_config import ControllerConfig
+from firmware_py.force_loop import feedback_force
+from firmware_py.node import sensors_of
 from hil.closed_loop import Trace
 from hil.scenarios import Scenario
 
@@ -81,6 +84,8 @@ def read_record(messages: list[can.Message], codec: BenchCodec | None = None) ->
                 sample = assembler.add(frame)
             except FrameError:
                 errors += 1
+                other_bits += sensor_bits
+                sensor_bits = 0
                 continue
             if sample is not None:
                 k = unwrap_sample(sample.sample_index)
@@ -108,32 +113,32 @@ def read_record(messages: list[can.Message], codec: BenchCodec | None = None) ->
                      first_enabled=first_enabled)
 
 
-def trace_of(record: BusRecord, scenario: Scenario, *, law: str, dt: float, supply_pa: float,
-             area_a: float, area_b: float, reference, feedback: str = "pressure",
-             fixed_point: bool = False) -> Trace:
+def trace_of(record: BusRecord, scenario: Scenario, *, config: ControllerConfig, supply_pa: float,
+             area_a: float, area_b: float, reference, fixed_point: bool = False) -> Trace:
     """The bus run as a :class:`Trace` from the loop's first sample on, as ``hil sim`` makes one.
 
     ``reference``: the scenario's reference (not yet started); it is started bumplessly from the
-    force measured in the first enabled sample, exactly as the firmware does. Signals the bus does
-    not carry (flows, integrator, ...) are NaN.
+    force measured in the first enabled sample, exactly as the firmware does (``config``: the
+    firmware's controller configuration). ``area_a``, ``area_b``: the plant's, for F_L (eq 4.25).
+    Signals the bus does not carry (flows, integrator, ...) are NaN.
     """
     if record.first_enabled is None:
         raise ValueError("no enabled valve command was recorded: the loop never ran")
-    k0 = record.first_enabled
+    k0, dt = record.first_enabled, config.dt
     ks = [k for k in sorted(record.samples) if k >= k0 and k in record.commands]
     s = [record.samples[k] for k in ks]
     p_a = np.array([x.p_a for x in s])
     p_b = np.array([x.p_b for x in s])
     f_l = p_a * area_a - p_b * area_b
     f_cell = np.array([x.f_cell for x in s])
-    f_fb = f_cell if feedback == "cell" else f_l
+    f_fb = np.array([feedback_force(sensors_of(x), config) for x in s])
     ref = reference.start_from(float(f_fb[0])) if ks else reference
     refs = [ref.value(k - k0) for k in ks]
     f_ref = np.array([r[0] for r in refs])
     u_v = np.array([record.commands[k].u_v if record.commands[k].enable else 0.0 for k in ks])
     nan = np.full(len(ks), np.nan)
     return Trace(
-        scenario=scenario.name, law=law, dt=dt, supply_pa=supply_pa, fixed_point=fixed_point,
+        scenario=scenario.name, law=config.law, dt=dt, supply_pa=supply_pa, fixed_point=fixed_point,
         t=np.array([(k - k0) * dt for k in ks]), f_ref=f_ref, f_ref_rate=np.array([r[1] for r in refs]),
         f_l=f_l, f_cell=f_cell, f_fb=f_fb, error=f_ref - f_fb, u_v=u_v, u_ctrl=u_v, u_unsat=u_v,
         x_v=np.array([x.x_v for x in s]), x_p=np.array([x.x_p for x in s]), v_p=np.array([x.v_p for x in s]),

@@ -65,21 +65,36 @@ def resolve_bus(text: str | None) -> tuple[BusSpec | None, str]:
 
 
 class _Recorder(can.Listener):
-    """Keeps every frame (for the metrics) and watches the controller's status."""
+    """Keeps every frame (for the metrics), writes the log, watches the controller's status.
 
-    def __init__(self, codec: BenchCodec):
+    Frames come from two threads (the Notifier's, and the bench PC's own frames, which a bus does
+    not hand back to their sender): one lock keeps the record and the log writer in order.
+    """
+
+    def __init__(self, codec: BenchCodec, log_path: Path | str | None):
         self.messages: list[can.Message] = []
         self.codec = codec
         self.status: ControllerStatus | None = None
         self.status_id = codec.frame_id(ControllerStatus)
+        self.logger = None if log_path is None else can.Logger(str(log_path))
+        self._lock = threading.Lock()
 
     def on_message_received(self, msg: can.Message) -> None:
-        self.messages.append(msg)
+        with self._lock:
+            self.messages.append(msg)
+            if self.logger is not None:
+                self.logger.on_message_received(msg)
         if msg.arbitration_id == self.status_id:
             try:
                 self.status = self.codec.decode(msg, check_counter=False)
             except FrameError:
                 pass
+
+    def stop(self) -> None:
+        with self._lock:
+            if self.logger is not None:
+                self.logger.stop()
+                self.logger = None
 
 
 class _BenchPC(threading.Thread):
@@ -91,9 +106,9 @@ class _BenchPC(threading.Thread):
     """
 
     def __init__(self, bus: can.BusABC, command: BenchCommand, reference: BenchReference,
-                 listeners: list[can.Listener]):
+                 recorder: _Recorder):
         super().__init__(name="bench-pc", daemon=True)
-        self.bus, self.command, self.reference, self.listeners = bus, command, reference, listeners
+        self.bus, self.command, self.reference, self.recorder = bus, command, reference, recorder
         self.codec = BenchCodec()
         self._stop_event = threading.Event()
         self.error: Exception | None = None
@@ -104,13 +119,17 @@ class _BenchPC(threading.Thread):
                 for value in (self.reference, self.command):
                     msg = self.codec.encode(value)
                     self.bus.send(msg)
-                    msg.timestamp = time.time()
-                    for listener in self.listeners:
-                        listener.on_message_received(msg)
-            except can.CanError as exc:
+                    msg.timestamp = time.time()  # the fallback server's and SocketCAN's clock too
+                    self.recorder.on_message_received(msg)
+            except Exception as exc:  # noqa: BLE001 - any failure ends the heartbeat: the run must know
                 self.error = exc
                 return
             self._stop_event.wait(BENCH_PC_PERIOD_S)
+
+    def check(self) -> None:
+        """Raise RunError if the heartbeat has stopped on an error."""
+        if self.error is not None:
+            raise RunError(f"the bench PC could not send: {self.error}") from self.error
 
     def stop(self) -> None:
         self._stop_event.set()
@@ -141,6 +160,67 @@ def _changes_for_firmware(scenario: Scenario) -> list[str]:
     return args
 
 
+def _run_processes(scenario: Scenario, spec: BusSpec | None, mode: str, cfg, supply: float, n_samples: int,
+                   fixed_point: bool, recorder: _Recorder, command: BenchCommand,
+                   reference: BenchReference) -> tuple[dict, BusSpec]:
+    """Start bus, recorder, firmware, bench PC and plant; run; stop them all. (stats, bus)."""
+    dt = cfg.dt
+    with ProcessGroup() as children:
+        notifier = rec_bus = bench_pc = None
+        try:
+            if spec is None:
+                server = children.python("can-server", "hil.fallback_bus",
+                                         *(["--realtime"] if mode == "realtime" else []), stdout=_PIPE)
+                url = _first_line(server.proc, timeout=20.0)
+                if not url.startswith("ws://"):
+                    children.check()
+                    raise RunError(f"the fallback bus server did not start: {server.stderr_tail()}")
+                spec = BusSpec("remote", url)
+            bus_arg = str(spec)
+            rec_bus = open_bus(spec)
+            notifier = can.Notifier(rec_bus, [recorder], timeout=0.05)
+
+            fw_args = ["--bus", bus_arg, "--mode", mode, "--bench", scenario.bench_file,
+                       *_changes_for_firmware(scenario)]
+            if fixed_point:
+                fw_args.append("--fixed-point")
+            firmware = children.python("firmware", "firmware_py", *fw_args)
+            bench_pc = _BenchPC(rec_bus, command, reference, recorder)
+            bench_pc.start()
+            _wait_for(lambda: recorder.status is not None and recorder.status.state in ("running", "fault"),
+                      children, timeout=30.0, what="the firmware to report 'running'", also=bench_pc.check)
+            if recorder.status.state == "fault":
+                raise RunError(f"the firmware faulted on enable (fault code {recorder.status.fault_code}): "
+                               f"{firmware.stderr_tail()}")
+
+            stats_path = children.path("plant-stats.json")
+            plant_args = ["--bus", bus_arg, "--mode", mode, "--bench", scenario.bench_file,
+                          "--supply-bar", repr(supply / BAR), "--rate-hz", repr(1.0 / dt),
+                          "--samples", str(n_samples), "--stats", str(stats_path)]
+            plant = children.python("plant", "plant_sim", "serve", *plant_args)
+            limit = 60.0 + n_samples * (0.05 if mode == "lockstep" else 2.0 * dt)
+            try:
+                children.wait(plant, timeout=limit, also=bench_pc.check)
+            except TimeoutError as exc:
+                raise RunError(f"{exc}: {plant.stderr_tail()}") from exc
+            children.stop(firmware)
+            if firmware.proc.returncode != 0:
+                raise ChildDied(firmware)
+            # The firmware's last frame is its 'stopped' status: once the recorder has it, it has
+            # every frame before it too (one bus, one order).
+            _wait_for(lambda: recorder.status is not None and recorder.status.state == "stopped",
+                      children, timeout=20.0, what="the recorder to see the firmware's last frame")
+            return json.loads(Path(stats_path).read_text()), spec
+        finally:
+            if bench_pc is not None:
+                bench_pc.stop()
+            if notifier is not None:
+                notifier.stop()
+            recorder.stop()
+            if rec_bus is not None:
+                rec_bus.shutdown()
+
+
 def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "lockstep",
                duration_s: float | None = None, supply_pa: float | None = None, law: str | None = None,
                fixed_point: bool = False, log_path: Path | str | None = None,
@@ -157,76 +237,18 @@ def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "loc
     spec, why = resolve_bus(bus)
     announce(f"bus: {why}")
 
-    stats_path = None
     codec = BenchCodec()
-    recorder = _Recorder(codec)
-    with ProcessGroup() as children:
-        previous_term = signal.signal(signal.SIGTERM, _raise_interrupt)
-        notifier = logger = rec_bus = bench_pc = None
-        try:
-            if spec is None:
-                server = children.python("can-server", "hil.fallback_bus",
-                                         *(["--realtime"] if mode == "realtime" else []), stdout=_PIPE)
-                url = _first_line(server.proc, timeout=20.0)
-                if not url.startswith("ws://"):
-                    children.check()
-                    raise RunError(f"the fallback bus server did not start: {server.stderr_tail()}")
-                spec = BusSpec("remote", url)
-            bus_arg = str(spec)
-            rec_bus = open_bus(spec)
-            listeners: list[can.Listener] = [recorder]
-            if log_path is not None:
-                logger = can.Logger(str(log_path))
-                listeners.append(logger)
-            notifier = can.Notifier(rec_bus, listeners, timeout=0.05)
-
-            fw_args = ["--bus", bus_arg, "--mode", mode, "--bench", scenario.bench_file,
-                       *_changes_for_firmware(scenario)]
-            if fixed_point:
-                fw_args.append("--fixed-point")
-            firmware = children.python("firmware", "firmware_py", *fw_args)
-            bench_pc = _BenchPC(rec_bus, command, reference, listeners)
-            bench_pc.start()
-            _wait_for(lambda: recorder.status is not None and recorder.status.state in ("running", "fault"),
-                      children, timeout=30.0, what="the firmware to report 'running'")
-            if recorder.status.state == "fault":
-                raise RunError(f"the firmware faulted on enable (fault code {recorder.status.fault_code}): "
-                               f"{firmware.stderr_tail()}")
-
-            stats_path = Path(children._tmpdir.name) / "plant-stats.json"
-            plant_args = ["--bus", bus_arg, "--mode", mode, "--bench", scenario.bench_file,
-                          "--supply-bar", repr(supply / BAR), "--rate-hz", repr(1.0 / dt),
-                          "--samples", str(n_samples), "--stats", str(stats_path)]
-            plant = children.python("plant", "plant_sim", "serve", *plant_args)
-            limit = 60.0 + (n_samples * 0.05 if mode == "lockstep" else duration * 2.0)
-            try:
-                children.wait(plant, timeout=limit)
-            except TimeoutError as exc:
-                raise RunError(f"{exc}: {plant.stderr_tail()}") from exc
-            children.stop(firmware)
-            if firmware.proc.returncode != 0:
-                raise ChildDied(firmware)
-            # The firmware's last frame is its 'stopped' status: once the recorder has it, it has
-            # every frame before it too (one bus, one order).
-            _wait_for(lambda: recorder.status is not None and recorder.status.state == "stopped",
-                      children, timeout=20.0, what="the recorder to see the firmware's last frame")
-            plant_stats = json.loads(stats_path.read_text())
-        finally:
-            signal.signal(signal.SIGTERM, previous_term)
-            if bench_pc is not None:
-                bench_pc.stop()
-            if notifier is not None:
-                notifier.stop()
-            if logger is not None:
-                logger.stop()
-            if rec_bus is not None:
-                rec_bus.shutdown()
-
+    recorder = _Recorder(codec, log_path)
+    previous_term = signal.signal(signal.SIGTERM, _raise_interrupt)  # cleanup runs on SIGTERM too
+    try:
+        plant_stats, spec = _run_processes(scenario, spec, mode, cfg, supply, n_samples, fixed_point, recorder,
+                                           command, reference)
+    finally:
+        signal.signal(signal.SIGTERM, previous_term)
     record = read_record(recorder.messages, codec)
     bench = load_bench(scenario.bench_file)
-    trace = trace_of(record, scenario, law=cfg.law, dt=dt, supply_pa=supply, area_a=bench.area_a,
-                     area_b=bench.area_b, reference=scenario.reference(dt), feedback=cfg.feedback,
-                     fixed_point=fixed_point)
+    trace = trace_of(record, scenario, config=cfg, supply_pa=supply, area_a=bench.area_a,
+                     area_b=bench.area_b, reference=scenario.reference(dt), fixed_point=fixed_point)
     metrics = compute_metrics(trace, scenario)
     latencies = record.latencies_s() * 1e3
     misses = plant_stats["deadline_misses"] if mode == "realtime" else int(np.count_nonzero(latencies > dt * 1e3))
@@ -265,10 +287,12 @@ def _first_line(proc, timeout: float) -> str:
     return result[0] if result else ""
 
 
-def _wait_for(condition, children: ProcessGroup, *, timeout: float, what: str) -> None:
+def _wait_for(condition, children: ProcessGroup, *, timeout: float, what: str, also=None) -> None:
     deadline = time.monotonic() + timeout
     while not condition():
         children.check()
+        if also is not None:
+            also()
         if time.monotonic() > deadline:
             tails = "; ".join(f"{c.name}: {c.stderr_tail(5)}" for c in children.children if c.stderr_tail(5))
             raise RunError(f"timed out after {timeout:.0f} s waiting for {what}" + (f" ({tails})" if tails else ""))

@@ -20,7 +20,7 @@ from typing import Callable
 import numpy as np
 
 from firmware_py.controller_config import ControllerConfig, load_controller_config
-from firmware_py.force_loop import SensorSample, make_controller
+from firmware_py.force_loop import SensorSample, feedback_force, make_controller
 from hil.scenarios import Scenario, get_scenario
 from plant_sim.bench_file import load_bench
 from plant_sim.simulator import PlantSample, PlantSimulator
@@ -98,13 +98,6 @@ def _identity(value):
     return value
 
 
-def measured_force(sensors: SensorSample, config: ControllerConfig) -> float:
-    """The force the controller feeds back: F_L from the pressures (eq 4.25) or the load cell [N]."""
-    if config.feedback == "cell":
-        return sensors.f_cell
-    return sensors.p_a * config.area_a - sensors.p_b * config.area_b
-
-
 def run_closed_loop(scenario: Scenario | str, *, supply_pa: float | None = None, law: str | None = None,
                     fixed_point: bool = False, sensor_transform: SensorTransform | None = None,
                     command_transform: CommandTransform | None = None,
@@ -134,7 +127,7 @@ def run_closed_loop(scenario: Scenario | str, *, supply_pa: float | None = None,
     controller = make_controller(cfg, fixed_point=fixed_point)
     measured = plant.sample()
     sensors = sense(sensor_sample_of(measured))  # each plant sample passes the hook exactly once
-    f_start = measured_force(sensors, cfg)
+    f_start = feedback_force(sensors, cfg)
     controller.reset(f_measured=f_start)
     reference = scenario.reference(dt).start_from(f_start)
 

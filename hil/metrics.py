@@ -19,17 +19,18 @@ METRIC_KEYS = ("scenario", "controller", "rate_hz", "supply_bar", "mean_abs_erro
                "peak_pressure_bar", "saturated_fraction")
 
 
-def scored_slice(trace: Trace, scenario: Scenario) -> slice:
-    """The samples [k0, k1) of the scenario's scored window."""
+def scored_mask(trace: Trace, scenario: Scenario) -> np.ndarray:
+    """The samples whose time lies in the scenario's scored window [start, end) (by time, so a
+    trace with a missing sample, as a bus run can have, is scored over the same window)."""
     start, end = scenario.scored_window_s()
-    n = len(trace.t)
-    return slice(min(round(start / trace.dt), n), min(round(end / trace.dt), n))
+    half = 0.5 * trace.dt
+    return (trace.t >= start - half) & (trace.t < end - half)
 
 
 def compute_metrics(trace: Trace, scenario: Scenario) -> dict:
     """scenario, controller, rate_hz, supply_bar, mean/max |error| [N], peak pressure [bar],
     saturated fraction; plus fixed_point, the scored window [s] and the fault count."""
-    window = scored_slice(trace, scenario)
+    window = scored_mask(trace, scenario)
     error = np.abs(trace.f_ref[window] - trace.f_l[window])
     saturated = (np.abs(trace.u_unsat[window]) > 1.0) | trace.saturated[window]
     has_samples = error.size > 0
@@ -45,7 +46,7 @@ def compute_metrics(trace: Trace, scenario: Scenario) -> dict:
         "saturated_fraction": float(saturated.mean()) if has_samples else float("nan"),
         "fixed_point": trace.fixed_point,
         "delay_samples": trace.delay_samples,
-        "scored_from_s": window.start * trace.dt,
-        "scored_to_s": window.stop * trace.dt,
+        "scored_from_s": float(trace.t[window][0]) if has_samples else float("nan"),
+        "scored_to_s": float(trace.t[window][-1] + trace.dt) if has_samples else float("nan"),
         "faults": int(np.count_nonzero(trace.fault[window])),
     }

@@ -51,13 +51,16 @@ class ProcessGroup:
     children: list[Child] = field(default_factory=list)
     _tmpdir: tempfile.TemporaryDirectory = field(default_factory=lambda: tempfile.TemporaryDirectory(prefix="hil-"))
 
+    def path(self, name: str) -> str:
+        """A file name in the run's private folder (removed with the group)."""
+        return os.path.join(self._tmpdir.name, name)
+
     def start(self, name: str, argv: list[str], *, stdout=subprocess.DEVNULL) -> Child:
-        stderr_path = os.path.join(self._tmpdir.name, f"{name}.stderr")
-        stderr = open(stderr_path, "w")
-        proc = subprocess.Popen(
-            argv, stdout=stdout, stderr=stderr, stdin=subprocess.DEVNULL, start_new_session=True,
-        )
-        stderr.close()
+        stderr_path = self.path(f"{name}.stderr")
+        with open(stderr_path, "w") as stderr:
+            proc = subprocess.Popen(
+                argv, stdout=stdout, stderr=stderr, stdin=subprocess.DEVNULL, start_new_session=True,
+            )
         child = Child(name, proc, stderr_path)
         self.children.append(child)
         return child
@@ -74,12 +77,14 @@ class ProcessGroup:
             if not child.expected_exit or code != 0:
                 raise ChildDied(child)
 
-    def wait(self, child: Child, timeout: float, *, poll_s: float = 0.05) -> None:
-        """Wait for ``child`` to finish by itself, watching the others meanwhile."""
+    def wait(self, child: Child, timeout: float, *, poll_s: float = 0.05, also=None) -> None:
+        """Wait for ``child`` to finish by itself, watching the others (and ``also()``) meanwhile."""
         child.expected_exit = True
         deadline = time.monotonic() + timeout
         while child.proc.poll() is None:
             self.check()
+            if also is not None:
+                also()
             if time.monotonic() > deadline:
                 raise TimeoutError(f"{child.name} did not finish within {timeout:.0f} s")
             time.sleep(poll_s)
@@ -102,6 +107,8 @@ class ProcessGroup:
                 except ProcessLookupError:
                     pass
                 child.proc.wait()
+        if child.proc.stdout is not None:
+            child.proc.stdout.close()
         return child.proc.returncode
 
     def stop_all(self) -> None:

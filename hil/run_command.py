@@ -6,6 +6,7 @@ import argparse
 import math
 import sys
 
+from hil.run_arguments import add_scenario_arguments, checked_scenario
 from plant_sim.bench_file import BAR
 
 DEFAULT_SCENARIO = "ff-sine"
@@ -13,15 +14,11 @@ _LOG_SUFFIXES = (".log", ".blf", ".asc")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
-                        help="scenario name (python -m hil list); default %(default)s")
+    add_scenario_arguments(parser, default_scenario=DEFAULT_SCENARIO)
     parser.add_argument("--bus", default="auto",
                         help="auto (vcan0 if up, else the fallback bus), socketcan:CHANNEL or remote:URL")
     parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     parser.add_argument("--duration", type=float, help="run length [s] (default: the scenario's)")
-    parser.add_argument("--supply-bar", type=float, help="supply pressure [bar] (default: the scenario's)")
-    parser.add_argument("--controller", help="control law: pi, comp1, comp2 or ff (default: the scenario's)")
-    parser.add_argument("--fixed-point", action="store_true", help="the firmware runs the integer law")
     parser.add_argument("--json", help="write the metrics here")
     parser.add_argument("--log", help="record every frame here: candump .log, .blf or .asc by the suffix")
     parser.add_argument("--png", help="plot of the run (reference and force, error, valve, pressures)")
@@ -48,18 +45,13 @@ def _table(m: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from firmware_py.controller_config import LAWS, ConfigError
+    from firmware_py.controller_config import ConfigError
     from hil.bus_config import BusConfigError
     from hil.processes import ChildDied
-    from hil.scenarios import SCENARIOS
 
-    scenario = SCENARIOS.get(args.scenario)
-    if scenario is None:
-        return _fail(f"unknown scenario {args.scenario!r}; known: {', '.join(SCENARIOS)}")
-    if args.controller is not None and args.controller not in LAWS:
-        return _fail(f"unknown controller {args.controller!r}; known: {', '.join(LAWS)}")
-    if args.supply_bar is not None and not (math.isfinite(args.supply_bar) and args.supply_bar > 0.0):
-        return _fail(f"--supply-bar must be a positive number of bar, got {args.supply_bar!r}")
+    scenario, problem = checked_scenario(args)
+    if problem:
+        return _fail(problem)
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0.0):
         return _fail(f"--duration must be a positive number of seconds, got {args.duration!r}")
     if args.log and not args.log.endswith(_LOG_SUFFIXES):
@@ -86,8 +78,6 @@ def run(args: argparse.Namespace) -> int:
     print(_table(m))
     try:
         if args.json:
-            from hil.bus_run import write_json
-
             write_json(m, args.json)
             print(f"  wrote {args.json}")
         if args.log:

@@ -4,20 +4,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 
-from firmware_py.controller_config import LAWS, ConfigError
+from firmware_py.controller_config import ConfigError
 from firmware_py.reference import CsvReferenceError
-from hil.scenarios import SCENARIOS, Scenario, SeedFigure, seed_figure
+from hil.run_arguments import add_scenario_arguments, checked_scenario
+from hil.scenarios import Scenario, SeedFigure, seed_figure
 from plant_sim.bench_file import BAR, BenchFileError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scenario", help="scenario name (`python -m hil list`)")
-    parser.add_argument("--supply-bar", type=float, help="supply pressure p_S [bar]; default: the scenario's")
-    parser.add_argument("--controller", help=f"control law ({', '.join(LAWS)}); default: the scenario's")
-    parser.add_argument("--fixed-point", action="store_true", help="the integer (fixed-point) control law")
+    add_scenario_arguments(parser)
     parser.add_argument("--delay-samples", type=int, default=0,
                         help="transport delay controller -> valve in control periods (0: lockstep bus)")
     parser.add_argument("--json", metavar="PATH", help="write the figures as JSON")
@@ -28,14 +25,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _fail(message: str) -> int:
     print(f"error: {message}", file=sys.stderr)
     return 2
-
-
-def _fixed_point_missing() -> str | None:
-    try:
-        from firmware_py.fixed_point import FixedPointForceController  # noqa: F401
-    except ImportError as exc:
-        return f"the fixed-point controller is not available (firmware_py.fixed_point: {exc})"
-    return None
 
 
 def _seed_for(scenario: Scenario, metrics: dict) -> SeedFigure | None:
@@ -70,17 +59,11 @@ def _table(scenario: Scenario, metrics: dict, seed: SeedFigure | None) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    scenario = SCENARIOS.get(args.scenario)
-    if scenario is None:
-        return _fail(f"unknown scenario {args.scenario!r}; known: {', '.join(SCENARIOS)}")
-    if args.controller is not None and args.controller not in LAWS:
-        return _fail(f"unknown controller {args.controller!r}; known: {', '.join(LAWS)}")
-    if args.supply_bar is not None and not (math.isfinite(args.supply_bar) and args.supply_bar > 0.0):
-        return _fail(f"--supply-bar must be a positive number of bar, got {args.supply_bar!r}")
+    scenario, problem = checked_scenario(args)
+    if problem:
+        return _fail(problem)
     if args.delay_samples < 0:
         return _fail(f"--delay-samples must be >= 0, got {args.delay_samples}")
-    if args.fixed_point and (missing := _fixed_point_missing()):
-        return _fail(missing)
 
     from hil.closed_loop import run_closed_loop
     from hil.metrics import compute_metrics

@@ -50,6 +50,10 @@ ARRAY = SimpleNamespace(
     largest=lambda x: float(np.max(x)),
 )
 
+# Pressure-dependent bulk modulus: beta(p) = beta (1 - AIR_STIFFNESS_LOSS exp(-p / knee)); at
+# 0 Pa 1 % of beta is left, so a chamber at the cavitation floor can still build pressure.
+AIR_STIFFNESS_LOSS = 0.99
+
 # RK4's real-axis stability limit is |h lambda| < 2.78; we keep a margin.
 _RK4_STABLE_H_LAMBDA = 2.5
 MIN_SUBSTEPS = 2
@@ -140,7 +144,7 @@ def make_derivatives(c: Constants, ops=SCALAR) -> Callable:
     if varying_beta:
         # beta(p) = beta (1 - 0.99 exp(-p / knee)); a member of a batch with knee = 0 keeps a
         # constant beta (its air fraction is 0), without dividing by its zero knee.
-        air = 0.99 * (np.asarray(knee) > 0.0)
+        air = AIR_STIFFNESS_LOSS * (np.asarray(knee) > 0.0)
         inv_knee = np.divide(1.0, knee, out=np.zeros_like(air), where=air > 0.0)
         if np.ndim(knee) == 0:
             air, inv_knee = float(air), float(inv_knee)

@@ -123,11 +123,15 @@ def test_a_stale_frame_replayed_later_is_refused_and_the_stream_resynchronises()
 
 
 def test_counters_are_per_frame_id():
+    """Four ids interleaved: each id's counter advances by one, so none is seen as lost."""
     sender, receiver = BenchCodec(), BenchCodec()
-    for k in range(5):
+    echoes = []
+    for k in range(20):  # more than the counter's 15 values: it wraps on every id
         for msg in sender.encode_sensors(SAMPLE):
             receiver.decode(msg)
-        receiver.decode(sender.encode(_command(k)))
+        echoes.append(receiver.decode(sender.encode(_command(k))).sample_index)
+    assert echoes == list(range(20))
+    assert receiver.lost_frames() == {}
 
 
 def test_a_frame_under_another_identifier_is_a_masquerade():

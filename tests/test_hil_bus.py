@@ -161,6 +161,14 @@ def _our_processes() -> list[str]:
                                              or "hil.fallback_bus" in a) and str(ROOT) not in a]
 
 
+def _assert_none_left(before: set[str], timeout: float = 20.0) -> None:
+    """The run's processes are all gone (polled: a loaded machine reaps them when it can)."""
+    deadline = time.monotonic() + timeout
+    while set(_our_processes()) - before and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert set(_our_processes()) <= before
+
+
 def _wait_for_children(proc, names, timeout=60.0):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -187,8 +195,7 @@ def test_a_dead_child_ends_the_run_non_zero_naming_it_and_leaves_nothing_behind(
             proc.kill()
     assert proc.returncode == 1
     assert "firmware" in err and "Traceback" not in err
-    time.sleep(0.5)
-    assert set(_our_processes()) <= before
+    _assert_none_left(before)
 
 
 def test_an_interrupted_run_stops_every_process():
@@ -204,8 +211,7 @@ def test_an_interrupted_run_stops_every_process():
             proc.kill()
     assert proc.returncode == 130
     assert "Traceback" not in err
-    time.sleep(0.5)
-    assert set(_our_processes()) <= before
+    _assert_none_left(before)
 
 
 def test_firmware_on_sigterm_commands_valve_zero_and_reports_stopped(bus):

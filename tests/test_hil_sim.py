@@ -222,9 +222,6 @@ def test_cli_list_names_every_scenario(capsys):
 
 
 def test_fixed_point_runs_the_same_scenario_close_to_the_float_law():
-    fixed_point = pytest.importorskip("firmware_py.fixed_point")
-    if not hasattr(fixed_point, "FixedPointForceController"):
-        pytest.skip("firmware_py.fixed_point has no FixedPointForceController yet")
     scenario = get_scenario("comp1-sine")
     metrics = compute_metrics(run_closed_loop(scenario, fixed_point=True), scenario)
     assert metrics["fixed_point"] is True
