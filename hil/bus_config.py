@@ -8,6 +8,7 @@ nodes open whatever :func:`open_bus` gives them.
 from __future__ import annotations
 
 import os
+import socket
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -80,7 +81,12 @@ def open_bus(spec: BusSpec, **kwargs) -> can.BusABC:
     try:
         if spec.interface == "socketcan":
             return can.Bus(interface="socketcan", channel=spec.channel, **kwargs)
-        return can.Bus(interface="remote", channel=spec.channel, **kwargs)
+        bus = can.Bus(interface="remote", channel=spec.channel, **kwargs)
+        # A frame is a few dozen bytes: without TCP_NODELAY, Nagle's algorithm holds the second of
+        # two back-to-back frames until the first is acknowledged (python-can-remote's client does
+        # not set it; its server does).
+        bus.socket.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        return bus
     except can.CanInitializationError:
         raise
     except Exception as exc:  # the remote client raises plain socket/protocol errors
