@@ -112,9 +112,10 @@ def _hil(*args, **kwargs):
                           timeout=240, **kwargs)
 
 
-def test_hil_run_cli_writes_metrics_and_a_log_that_cantools_decodes(tmp_path):
+def test_hil_run_cli_writes_metrics_and_a_log_that_cantools_decodes(bus, tmp_path):
     log, metrics = tmp_path / "run.log", tmp_path / "run.json"
-    result = _hil("run", "comp1-sine", "--duration", "0.3", "--json", str(metrics), "--log", str(log))
+    result = _hil("run", "comp1-sine", "--bus", bus, "--duration", "0.3", "--json", str(metrics),
+                  "--log", str(log))
     assert result.returncode == 0, result.stderr
     assert "bus:" in result.stdout and "latency" in result.stdout
     m = json.loads(metrics.read_text())
