@@ -21,7 +21,7 @@ import time
 import numpy as np
 
 from plant_sim.bench_file import BAR, load_bench
-from plant_sim.reference import (
+from plant_sim.ode_reference import (
     RADAU_ATOL,
     lsoda_run,
     plant_run,

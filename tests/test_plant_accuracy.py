@@ -10,7 +10,7 @@ import struct
 import numpy as np
 import pytest
 
-from plant_sim.reference import ReferenceDomainError, plant_run, radau_reference, relative_error
+from plant_sim.ode_reference import ReferenceDomainError, plant_run, radau_reference, relative_error
 from plant_sim.simulator import BatchPlant, PlantSimulator
 
 ACCURACY = 0.005  # 0.5 % of the reference F_L range
