@@ -51,10 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    import can
 
     from firmware_py.node import FirmwareNode
-    from hil.bus_config import BusConfigError, open_bus, parse_bus
+    from hil.bus_config import open_node_bus
     from plant_sim.bench_file import BenchFileError, load_bench
 
     try:
@@ -69,17 +68,10 @@ def main(argv: list[str] | None = None) -> int:
     except TypeError as exc:
         print(f"firmware: error: --change: {exc}", file=sys.stderr)
         return 2
-    try:
-        spec = parse_bus(args.bus)
-        if spec is None:
-            raise BusConfigError("the firmware needs a concrete bus (socketcan:CHANNEL or remote:URL), not auto")
-        bus = open_bus(spec)
-    except BusConfigError as exc:
-        print(f"firmware: error: {exc}", file=sys.stderr)
-        return 2
-    except can.CanError as exc:
-        print(f"firmware: error: {exc}", file=sys.stderr)
-        return 3
+    bus, problem, status = open_node_bus(args.bus, "firmware")
+    if bus is None:
+        print(f"firmware: error: {problem}", file=sys.stderr)
+        return status
     from hil.scheduling import no_gc_pauses, raise_priority
 
     if args.mode == "realtime":

@@ -76,6 +76,20 @@ def socketcan_status(channel: str = DEFAULT_VCAN) -> tuple[bool, str]:
     return True, f"{channel} is up"
 
 
+def open_node_bus(text: str, node: str) -> tuple[can.BusABC | None, str, int]:
+    """A node's ``--bus`` opened: (bus, '', 0), or (None, the problem, exit status) where a command
+    line names the problem (2: not a usable bus specification; 3: the bus does not open)."""
+    try:
+        spec = parse_bus(text)
+        if spec is None:
+            raise BusConfigError(f"the {node} needs a concrete bus (socketcan:CHANNEL or remote:URL), not auto")
+        return open_bus(spec), "", 0
+    except BusConfigError as exc:
+        return None, str(exc), 2
+    except can.CanError as exc:
+        return None, str(exc), 3
+
+
 def open_bus(spec: BusSpec, **kwargs) -> can.BusABC:
     """Open ``spec`` with python-can; raises can.CanInitializationError with the cause chained."""
     try:

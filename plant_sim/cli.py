@@ -103,9 +103,7 @@ def _linear_command(args: argparse.Namespace) -> int:
 
 
 def _serve_command(args: argparse.Namespace) -> int:
-    import can
-
-    from hil.bus_config import BusConfigError, open_bus, parse_bus
+    from hil.bus_config import open_node_bus
     from plant_sim.bus_node import LockstepPlantNode, RealtimePlantNode, write_stats
     from plant_sim.simulator import PlantSimulator
 
@@ -118,17 +116,10 @@ def _serve_command(args: argparse.Namespace) -> int:
     if not 100.0 <= args.rate_hz <= 10000.0:
         print(f"error: --rate-hz must be within 100..10000, got {args.rate_hz}", file=sys.stderr)
         return 2
-    try:
-        spec = parse_bus(args.bus)
-        if spec is None:
-            raise BusConfigError("the plant needs a concrete bus (socketcan:CHANNEL or remote:URL), not auto")
-        bus = open_bus(spec)
-    except BusConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except can.CanError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 3
+    bus, problem, status = open_node_bus(args.bus, "plant")
+    if bus is None:
+        print(f"error: {problem}", file=sys.stderr)
+        return status
     from hil.scheduling import no_gc_pauses, raise_priority
 
     plant = PlantSimulator(bench, dt=1.0 / args.rate_hz)
