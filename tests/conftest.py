@@ -1,6 +1,13 @@
 import pytest
+from hypothesis import settings
 
 from plant_sim.bench_file import DEFAULT_BENCH, MATCHED_VALVE_BENCH, load_bench
+
+
+# No test may fail for being slow on a shared machine (speed is judged by `make bench`):
+# hypothesis's per-example deadline is off for the whole suite.
+settings.register_profile("no-deadline", deadline=None)
+settings.load_profile("no-deadline")
 
 
 @pytest.fixture(scope="session")
