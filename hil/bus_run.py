@@ -251,7 +251,9 @@ def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "loc
                      area_b=bench.area_b, reference=scenario.reference(dt), fixed_point=fixed_point)
     metrics = compute_metrics(trace, scenario)
     latencies = record.latencies_s() * 1e3
-    misses = plant_stats["deadline_misses"] if mode == "realtime" else int(np.count_nonzero(latencies > dt * 1e3))
+    # A lockstep plant waits for every answer, so it misses no deadline by construction; how many
+    # answers took longer than a period is reported beside it (late_answers), in both modes.
+    late_answers = int(np.count_nonzero(latencies > dt * 1e3))
     metrics.update(
         bus=str(spec) if not spec.is_fallback else f"fallback ({spec})",
         mode=mode,
@@ -260,7 +262,8 @@ def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "loc
         bus_load_percent=round(bus_load_percent(record, dt=dt, mode=mode), 3),
         latency_ms_median=_round(float(np.median(latencies))) if latencies.size else math.nan,
         latency_ms_p99=_round(float(np.percentile(latencies, 99))) if latencies.size else math.nan,
-        deadline_misses=int(misses),
+        deadline_misses=int(plant_stats["deadline_misses"]),
+        late_answers=late_answers,
         loop_rate_hz=round(plant_stats["loop_rate_hz"], 2),
         samples=plant_stats["samples"],
         wall_s=round(plant_stats["wall_s"], 3),

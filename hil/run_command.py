@@ -39,7 +39,8 @@ def _table(m: dict) -> str:
         ("saturated", f"{100 * m['saturated_fraction']:.2f} % of samples"),
         ("frames", f"{m['frames']} ({m['frame_errors']} bad)"), ("bus load", f"{m['bus_load_percent']:.1f} %"),
         ("latency", f"median {m['latency_ms_median']:.3f} ms, p99 {m['latency_ms_p99']:.3f} ms"),
-        ("deadline misses", str(m["deadline_misses"])),
+        ("deadline misses", f"{m['deadline_misses']}" + (" (lockstep: the plant waits)" if m["mode"] == "lockstep"
+                                                          else "") + f"; answers later than a period: {m['late_answers']}"),
     ]
     return "\n".join(f"  {name:<16} {value}" for name, value in rows)
 

@@ -82,6 +82,7 @@ def test_lockstep_bus_run_equals_in_process_run_sample_for_sample(bus, name):
     np.testing.assert_array_equal(bus_trace.f_l, [s.p_a * bench.area_a - s.p_b * bench.area_b for s in received])
     m = result.metrics
     assert m["mode"] == "lockstep" and m["samples"] == len(sim.t)
+    assert m["deadline_misses"] == 0  # the lockstep plant waits for every answer
     assert m["frame_errors"] == 0
     assert 40.0 < m["bus_load_percent"] <= 60.0
 
