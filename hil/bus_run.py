@@ -25,22 +25,21 @@ from pathlib import Path
 import can
 import numpy as np
 
-from dbc import BenchCodec, BenchCommand, BenchReference, ControllerStatus, FrameError
+from dbc import BenchCodec, BenchCommand, BenchReference
 from firmware_py.reference_programs import program_id
+from hil.bench_pc import BenchPC
 from hil.bus_config import BusSpec, open_bus, socketcan_status
 from hil.bus_log import BusRecord, bus_load_percent, read_record, trace_of
 from hil.closed_loop import Trace, controller_config_for
 from hil.metrics import compute_metrics
-from hil.processes import ChildDied, ProcessGroup
+from hil.processes import ChildDied, ProcessGroup, RunError
+from hil.recorder import BusRecorder
+
+__all__ = ["BusRunResult", "RunError", "resolve_bus", "run_on_bus", "write_json"]
 from hil.scenarios import Scenario
 from plant_sim.bench_file import BAR, load_bench
 
-BENCH_PC_PERIOD_S = 0.1  # BenchCommand / BenchReference cycle time (DBC)
 _PASSED_AS_FRAMES = ("law", "switch", "feedback")  # the bench PC selects these over the bus
-
-
-class RunError(RuntimeError):
-    """A HIL run that could not be completed; the message says which part failed and why."""
 
 
 @dataclass(frozen=True)
@@ -62,78 +61,6 @@ def resolve_bus(text: str | None) -> tuple[BusSpec | None, str]:
     if ok:
         return BusSpec("socketcan", "vcan0"), f"socketcan:vcan0 ({why})"
     return None, f"fallback bus: python-can-remote server on 127.0.0.1 (SocketCAN not usable: {why})"
-
-
-class _Recorder(can.Listener):
-    """Keeps every frame (for the metrics), writes the log, watches the controller's status.
-
-    Frames come from two threads (the Notifier's, and the bench PC's own frames, which a bus does
-    not hand back to their sender): one lock keeps the record and the log writer in order.
-    """
-
-    def __init__(self, codec: BenchCodec, log_path: Path | str | None):
-        self.messages: list[can.Message] = []
-        self.codec = codec
-        self.status: ControllerStatus | None = None
-        self.status_id = codec.frame_id(ControllerStatus)
-        self.logger = None if log_path is None else can.Logger(str(log_path))
-        self._lock = threading.Lock()
-
-    def on_message_received(self, msg: can.Message) -> None:
-        with self._lock:
-            self.messages.append(msg)
-            if self.logger is not None:
-                self.logger.on_message_received(msg)
-        if msg.arbitration_id == self.status_id:
-            try:
-                self.status = self.codec.decode(msg, check_counter=False)
-            except FrameError:
-                pass
-
-    def stop(self) -> None:
-        with self._lock:
-            if self.logger is not None:
-                self.logger.stop()
-                self.logger = None
-
-
-class _BenchPC(threading.Thread):
-    """BenchCommand + BenchReference every 100 ms (the heartbeat), on the recorder's connection.
-
-    A bus does not hand a node its own frames, so each one sent is also given to ``listeners``
-    (the recorder and the log): the record holds every frame of the run. One connection fewer
-    also spares the fallback server a client to feed.
-    """
-
-    def __init__(self, bus: can.BusABC, command: BenchCommand, reference: BenchReference,
-                 recorder: _Recorder):
-        super().__init__(name="bench-pc", daemon=True)
-        self.bus, self.command, self.reference, self.recorder = bus, command, reference, recorder
-        self.codec = BenchCodec()
-        self._stop_event = threading.Event()
-        self.error: Exception | None = None
-
-    def run(self) -> None:
-        while not self._stop_event.is_set():
-            try:
-                for value in (self.reference, self.command):
-                    msg = self.codec.encode(value)
-                    self.bus.send(msg)
-                    msg.timestamp = time.time()  # the fallback server's and SocketCAN's clock too
-                    self.recorder.on_message_received(msg)
-            except Exception as exc:  # noqa: BLE001 - any failure ends the heartbeat: the run must know
-                self.error = exc
-                return
-            self._stop_event.wait(BENCH_PC_PERIOD_S)
-
-    def check(self) -> None:
-        """Raise RunError if the heartbeat has stopped on an error."""
-        if self.error is not None:
-            raise RunError(f"the bench PC could not send: {self.error}") from self.error
-
-    def stop(self) -> None:
-        self._stop_event.set()
-        self.join(2.0)
 
 
 def _bench_frames(scenario: Scenario, cfg) -> tuple[BenchCommand, BenchReference]:
@@ -161,7 +88,7 @@ def _changes_for_firmware(scenario: Scenario) -> list[str]:
 
 
 def _run_processes(scenario: Scenario, spec: BusSpec | None, mode: str, cfg, supply: float, n_samples: int,
-                   fixed_point: bool, recorder: _Recorder, command: BenchCommand,
+                   fixed_point: bool, recorder: BusRecorder, command: BenchCommand,
                    reference: BenchReference) -> tuple[dict, BusSpec]:
     """Start bus, recorder, firmware, bench PC and plant; run; stop them all. (stats, bus)."""
     dt = cfg.dt
@@ -185,7 +112,7 @@ def _run_processes(scenario: Scenario, spec: BusSpec | None, mode: str, cfg, sup
             if fixed_point:
                 fw_args.append("--fixed-point")
             firmware = children.python("firmware", "firmware_py", *fw_args)
-            bench_pc = _BenchPC(rec_bus, command, reference, recorder)
+            bench_pc = BenchPC(rec_bus, command, reference, recorder)
             bench_pc.start()
             _wait_for(lambda: recorder.status is not None and recorder.status.state in ("running", "fault"),
                       children, timeout=30.0, what="the firmware to report 'running'", also=bench_pc.check)
@@ -238,7 +165,7 @@ def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "loc
     announce(f"bus: {why}")
 
     codec = BenchCodec()
-    recorder = _Recorder(codec, log_path)
+    recorder = BusRecorder(codec, log_path)
     previous_term = signal.signal(signal.SIGTERM, _raise_interrupt)  # cleanup runs on SIGTERM too
     try:
         plant_stats, spec = _run_processes(scenario, spec, mode, cfg, supply, n_samples, fixed_point, recorder,

@@ -31,6 +31,10 @@ class Child:
             return ""
 
 
+class RunError(RuntimeError):
+    """A HIL run that could not be completed; the message says which part failed and why."""
+
+
 class ChildDied(RuntimeError):
     """A child process of the run exited when it should not have."""
 

@@ -1,0 +1,53 @@
+"""The bench PC of a HIL run: it selects law and reference, enables the loop, and is the heartbeat."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import can
+
+from dbc import BenchCodec, BenchCommand, BenchReference
+from hil.processes import RunError
+from hil.recorder import BusRecorder
+
+BENCH_PC_PERIOD_S = 0.1  # BenchCommand / BenchReference cycle time (DBC)
+
+
+class BenchPC(threading.Thread):
+    """BenchCommand + BenchReference every 100 ms (the heartbeat), on the recorder's connection.
+
+    A bus does not hand a node its own frames, so each one sent is also given to the recorder
+    (and so to the log): the record holds every frame of the run. One connection fewer
+    also spares the fallback server a client to feed.
+    """
+
+    def __init__(self, bus: can.BusABC, command: BenchCommand, reference: BenchReference,
+                 recorder: BusRecorder):
+        super().__init__(name="bench-pc", daemon=True)
+        self.bus, self.command, self.reference, self.recorder = bus, command, reference, recorder
+        self.codec = BenchCodec()
+        self._stop_event = threading.Event()
+        self.error: Exception | None = None
+
+    def run(self) -> None:
+        while not self._stop_event.is_set():
+            try:
+                for value in (self.reference, self.command):
+                    msg = self.codec.encode(value)
+                    self.bus.send(msg)
+                    msg.timestamp = time.time()  # the fallback server's and SocketCAN's clock too
+                    self.recorder.on_message_received(msg)
+            except Exception as exc:  # noqa: BLE001 - any failure ends the heartbeat: the run must know
+                self.error = exc
+                return
+            self._stop_event.wait(BENCH_PC_PERIOD_S)
+
+    def check(self) -> None:
+        """Raise RunError if the heartbeat has stopped on an error."""
+        if self.error is not None:
+            raise RunError(f"the bench PC could not send: {self.error}") from self.error
+
+    def stop(self) -> None:
+        self._stop_event.set()
+        self.join(2.0)

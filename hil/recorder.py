@@ -1,0 +1,43 @@
+"""The run's recorder: every frame in memory for the metrics, and in a python-can log file."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import can
+
+from dbc import BenchCodec, ControllerStatus, FrameError
+
+
+class BusRecorder(can.Listener):
+    """Keeps every frame (for the metrics), writes the log, watches the controller's status.
+
+    Frames come from two threads (the Notifier's, and the bench PC's own frames, which a bus does
+    not hand back to their sender): one lock keeps the record and the log writer in order.
+    """
+
+    def __init__(self, codec: BenchCodec, log_path: Path | str | None):
+        self.messages: list[can.Message] = []
+        self.codec = codec
+        self.status: ControllerStatus | None = None
+        self.status_id = codec.frame_id(ControllerStatus)
+        self.logger = None if log_path is None else can.Logger(str(log_path))
+        self._lock = threading.Lock()
+
+    def on_message_received(self, msg: can.Message) -> None:
+        with self._lock:
+            self.messages.append(msg)
+            if self.logger is not None:
+                self.logger.on_message_received(msg)
+        if msg.arbitration_id == self.status_id:
+            try:
+                self.status = self.codec.decode(msg, check_counter=False)
+            except FrameError:
+                pass
+
+    def stop(self) -> None:
+        with self._lock:
+            if self.logger is not None:
+                self.logger.stop()
+                self.logger = None
