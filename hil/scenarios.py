@@ -25,15 +25,17 @@ from plant_sim.bench_file import BAR, DEFAULT_BENCH, MATCHED_VALVE_BENCH
 
 SINE_DURATION_S = 4.0  # 4 periods of the seed's 1 Hz sine; periods 2-4 are scored
 
+SEED_SUPPLY_PA = 250.0 * BAR  # Appendix A: p_S of the scenarios
+
 
 @dataclass(frozen=True, kw_only=True)
 class Scenario:
-    """One closed-loop run's set-up (SI inside; the bar of ``supply_bar`` is for people)."""
+    """One closed-loop run's set-up, SI (bar only in the reports: ``supply_bar``)."""
 
     name: str
     description: str  # one line, for ``python -m hil list``
     law: str  # default control law: "pi" | "comp1" | "comp2" | "ff"
-    supply_bar: float  # default supply pressure p_S [bar]
+    supply_pa: float  # default supply pressure p_S [Pa]
     bench_file: str  # bench TOML path (plant_sim.bench_file)
     duration_s: float  # simulated time [s]
     reference: Callable[[float], Reference]  # dt [s] -> the force reference
@@ -41,8 +43,9 @@ class Scenario:
     controller_changes: tuple[tuple[str, object], ...] = field(default=())  # ControllerConfig fields
 
     @property
-    def supply_pa(self) -> float:
-        return self.supply_bar * BAR
+    def supply_bar(self) -> float:
+        """The default supply for people [bar]."""
+        return self.supply_pa / BAR
 
     def scored_window_s(self) -> tuple[float, float]:
         """[start, end) of the scored time [s]: whole periods after the first, or the whole run."""
@@ -72,7 +75,7 @@ _LAW_TEXT = {
 
 def _sine(name: str, law: str, *, bench=DEFAULT_BENCH, note: str = "", changes=()) -> Scenario:
     return Scenario(
-        name=name, law=law, supply_bar=250.0, bench_file=str(bench), duration_s=SINE_DURATION_S,
+        name=name, law=law, supply_pa=SEED_SUPPLY_PA, bench_file=str(bench), duration_s=SINE_DURATION_S,
         reference=seed_sine, period_s=1.0 / SEED_SINE_FREQUENCY_HZ, controller_changes=tuple(changes),
         description=f"30 kN 1 Hz sine, spring load: {_LAW_TEXT[law]}{note}",
     )
@@ -80,7 +83,7 @@ def _sine(name: str, law: str, *, bench=DEFAULT_BENCH, note: str = "", changes=(
 
 def _steps(name: str, law: str) -> Scenario:
     return Scenario(
-        name=name, law=law, supply_bar=250.0, bench_file=str(DEFAULT_BENCH),
+        name=name, law=law, supply_pa=SEED_SUPPLY_PA, bench_file=str(DEFAULT_BENCH),
         duration_s=SEED_STEPS_DURATION_S, reference=seed_steps,
         description=f"+-20/+-40 kN steps (fig. 5.10), spring load: {_LAW_TEXT[law]}",
     )
