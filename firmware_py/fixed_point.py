@@ -15,8 +15,8 @@ narrowing saturates (:func:`sat32`, :func:`sat64`). 1/sqrt(dp) is a 48-entry tab
 integer Newton steps (:func:`inv_sqrt`). The feed-forward, whose terms span many decades, is block
 floating point in integers (``pf_*``: 31-bit mantissa, exponent).
 
-Inputs are rounded to nearest, except the two whose sign picks the compensator branch (x_v,
-F_ref), which are truncated toward -inf so that x >= 0 exactly when X >= 0. The full-scale checks
+Inputs are rounded to nearest (a spool position or reference within half an lsb of zero takes
+the >= 0 branch, as the float law does at zero). The full-scale checks
 (non-finite or beyond full scale: latched fault, u_v = 0) are the float law's, on the floats at the
 boundary, so both variants fault on the same samples. A configuration whose full scales or
 constants do not fit the formats is refused with a ConfigError naming the key.
@@ -202,11 +202,6 @@ def mul_q64(x: int, c: QConst, x_frac: int, out_frac: int) -> int:
 def to_q(value: float, frac: int) -> int:
     """Boundary: a finite float to int32 Q(frac), round to nearest (ties up), saturated."""
     return sat32(math.floor(math.ldexp(value, frac) + 0.5))
-
-
-def to_q_floor(value: float, frac: int) -> int:
-    """Boundary: a finite float to int32 Q(frac), truncated toward -inf (keeps value >= 0 <=> Q >= 0)."""
-    return sat32(math.floor(math.ldexp(value, frac)))
 
 
 def from_q(x: int, frac: int) -> float:
@@ -403,8 +398,8 @@ class FixedPointForceController:
             p_a=to_q(sample.p_a, P_FRAC), p_b=to_q(sample.p_b, P_FRAC),
             p_s=to_q(sample.p_s, P_FRAC), p_t=to_q(sample.p_t, P_FRAC),
             x_p=to_q(sample.x_p, X_FRAC), v_p=to_q(sample.v_p, V_FRAC),
-            x_v=to_q_floor(sample.x_v, XV_FRAC), f_cell=to_q(sample.f_cell, F_FRAC),
-            f_ref=to_q_floor(f_ref, F_FRAC), f_ref_rate=to_q(f_ref_rate, RATE_FRAC),
+            x_v=to_q(sample.x_v, XV_FRAC), f_cell=to_q(sample.f_cell, F_FRAC),
+            f_ref=to_q(f_ref, F_FRAC), f_ref_rate=to_q(f_ref_rate, RATE_FRAC),
         )
         u_v, u_unsat, f_fb, error, q_ref, q_ff, branch = out
         i_frac = Q_FRAC if self._flow_law else U_FRAC
@@ -550,14 +545,11 @@ def quantise_inputs(sample: SensorSample, f_ref: float, f_ref_rate: float) -> tu
     def near(x: float, frac: int) -> float:
         return from_q(to_q(x, frac), frac)
 
-    def down(x: float, frac: int) -> float:
-        return from_q(to_q_floor(x, frac), frac)
-
     s = sample
     return (SensorSample(p_a=near(s.p_a, P_FRAC), p_b=near(s.p_b, P_FRAC), p_s=near(s.p_s, P_FRAC),
                          p_t=near(s.p_t, P_FRAC), x_p=near(s.x_p, X_FRAC), v_p=near(s.v_p, V_FRAC),
-                         x_v=down(s.x_v, XV_FRAC), f_cell=near(s.f_cell, F_FRAC)),
-            down(f_ref, F_FRAC), near(f_ref_rate, RATE_FRAC))
+                         x_v=near(s.x_v, XV_FRAC), f_cell=near(s.f_cell, F_FRAC)),
+            near(f_ref, F_FRAC), near(f_ref_rate, RATE_FRAC))
 
 
 def _clamp(x: int, limit: int) -> int:

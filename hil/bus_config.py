@@ -90,11 +90,29 @@ def open_node_bus(text: str, node: str) -> tuple[can.BusABC | None, str, int]:
         return None, str(exc), 3
 
 
+SOCKETCAN_RCVBUF_BYTES = 4 << 20  # some seconds of this bench's traffic; the default holds far less
+_LINUX_SO_RCVBUFFORCE = 33  # <asm-generic/socket.h>; Python's socket module does not export it
+
+
+def _enlarge_receive_buffer(sock: socket.socket) -> None:
+    """A CAN_RAW socket drops frames silently when its receive buffer is full: on a busy host a
+    node (or the recorder) that is late by a few hundred frames would lose some. Root may exceed
+    the system limit (SO_RCVBUFFORCE); others get what net.core.rmem_max allows."""
+    for option in (getattr(socket, "SO_RCVBUFFORCE", _LINUX_SO_RCVBUFFORCE), socket.SO_RCVBUF):
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, option, SOCKETCAN_RCVBUF_BYTES)
+            return
+        except OSError:
+            continue
+
+
 def open_bus(spec: BusSpec, **kwargs) -> can.BusABC:
     """Open ``spec`` with python-can; raises can.CanInitializationError with the cause chained."""
     try:
         if spec.interface == "socketcan":
-            return can.Bus(interface="socketcan", channel=spec.channel, **kwargs)
+            bus = can.Bus(interface="socketcan", channel=spec.channel, **kwargs)
+            _enlarge_receive_buffer(bus.socket)
+            return bus
         bus = can.Bus(interface="remote", channel=spec.channel, **kwargs)
         # A frame is a few dozen bytes: without TCP_NODELAY, Nagle's algorithm holds the second of
         # two back-to-back frames until the first is acknowledged (python-can-remote's client does
