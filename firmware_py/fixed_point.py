@@ -36,9 +36,12 @@ from firmware_py.force_loop import (
     BRANCH_TANK,
     FAULT_NONE,
     FAULT_NOT_FINITE,
-    FAULT_OUT_OF_RANGE,
     ControlOutput,
     SensorSample,
+    faulted_output,
+    full_scales,
+    input_fault,
+    law_gains,
 )
 
 # The stated bound max |u_v(fixed) - u_v(float)| over the input ranges (FIXED_POINT.md).
@@ -338,8 +341,7 @@ class FixedPointForceController:
         self._load_pressure = config.law == "comp2"
         self._cell_feedback = config.feedback == "cell"
         self._switch = config.switch
-        gains = {"pi": config.force_pi, "comp1": config.flow_pi, "comp2": config.flow_pi,
-                 "ff": config.ff_pi}[config.law]
+        gains = law_gains(config)
         self._kp = QConst.of(gains.kp)  # 1/N ("pi") or m^3/(s N)
         self._dt_ki = QConst.of(config.dt * gains.ki)  # T_s ki
         self._dt_kt = QConst.of(config.dt * gains.kt)  # T_s kt [-]
@@ -370,8 +372,7 @@ class FixedPointForceController:
              round(math.ldexp(config.v_b0 + x * config.area_b, VOLW_FRAC)))
             for x in (config.stroke / 2.0, -config.stroke / 2.0))
         self._lead_per_dt = QConst.of(config.ff_lead / config.dt)
-        lim = config.limits
-        self._lim = (lim.pressure, lim.force, lim.force_rate, lim.position, lim.velocity, lim.spool)
+        self._lim = full_scales(config)
         self.reset()
 
     # --- state ---------------------------------------------------------------------------------
@@ -388,12 +389,12 @@ class FixedPointForceController:
     def step(self, sample: SensorSample, f_ref: float, f_ref_rate: float = 0.0) -> ControlOutput:
         """One period, floats in and out; the law in between is :meth:`step_q` on integers."""
         if self.fault:
-            return _faulted(self.fault)
+            return faulted_output(self.fault)
         fault = self._check(sample, f_ref, f_ref_rate)
         if fault:
             self.fault = fault
             self.u_prev_q = 0
-            return _faulted(fault)
+            return faulted_output(fault)
         out = self.step_q(
             p_a=to_q(sample.p_a, P_FRAC), p_b=to_q(sample.p_b, P_FRAC),
             p_s=to_q(sample.p_s, P_FRAC), p_t=to_q(sample.p_t, P_FRAC),
@@ -411,13 +412,7 @@ class FixedPointForceController:
 
     def _check(self, s: SensorSample, f_ref: float, f_ref_rate: float) -> int:
         """The float law's full-scale check, on the floats: FAULT_NONE when every input fits."""
-        p, f, rate, x, v, spool = self._lim
-        if (abs(s.p_a) <= p and abs(s.p_b) <= p and abs(s.p_s) <= p and abs(s.p_t) <= p
-                and abs(s.x_p) <= x and abs(s.v_p) <= v and abs(s.x_v) <= spool
-                and abs(s.f_cell) <= f and abs(f_ref) <= f and abs(f_ref_rate) <= rate):
-            return FAULT_NONE  # NaN fails every comparison
-        values = (s.p_a, s.p_b, s.p_s, s.p_t, s.x_p, s.v_p, s.x_v, s.f_cell, f_ref, f_ref_rate)
-        return FAULT_OUT_OF_RANGE if all(math.isfinite(float(v)) for v in values) else FAULT_NOT_FINITE
+        return input_fault(self._lim, s, f_ref, f_ref_rate)
 
     # --- the law, integers only ----------------------------------------------------------------
 
@@ -557,7 +552,3 @@ def _clamp(x: int, limit: int) -> int:
     return limit if x > limit else -limit if x < -limit else x
 
 
-def _faulted(code: int) -> ControlOutput:
-    """The safe output of a latched fault: u_v = 0, everything else 0 (as the float law)."""
-    return ControlOutput(u_v=0.0, u_unsat=0.0, f_fb=0.0, error=0.0, q_ref=0.0, q_ff=0.0,
-                         integrator=0.0, branch=BRANCH_NONE, saturated=False, fault=code)

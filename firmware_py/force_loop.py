@@ -76,7 +76,8 @@ class ControlOutput:
     fault: int  # FAULT_* (latched)
 
 
-def _faulted(code: int) -> ControlOutput:
+def faulted_output(code: int) -> ControlOutput:
+    """The safe output of a latched fault: u_v = 0, everything else 0."""
     return ControlOutput(u_v=0.0, u_unsat=0.0, f_fb=0.0, error=0.0, q_ref=0.0, q_ff=0.0,
                          integrator=0.0, branch=BRANCH_NONE, saturated=False, fault=code)
 
@@ -138,8 +139,7 @@ class ForceController:
         self._switch = config.switch
         self._area_a = config.area_a
         self._alpha = config.alpha
-        gains = {"pi": config.force_pi, "comp1": config.flow_pi, "comp2": config.flow_pi,
-                 "ff": config.ff_pi}[config.law]
+        gains = law_gains(config)
         self._kp, self._ki, self._kt = gains.kp, gains.ki, gains.kt
         self.compensator = ValveCompensator(config, load_pressure=config.law == "comp2")
         # Feed-forward: chamber volumes V_A(x_p) = V_A0 - x_p A_A, V_B(x_p) = V_B0 + x_p A_B.
@@ -149,8 +149,7 @@ class ForceController:
         self._lead_per_dt = config.ff_lead / config.dt
         self._two_chamber = config.ff_model == "chambers"
         self._sigma = config.sigma
-        lim = config.limits
-        self._lim = (lim.pressure, lim.force, lim.force_rate, lim.position, lim.velocity, lim.spool)
+        self._lim = full_scales(config)
         self.reset()
 
     def reset(self, f_measured: float = 0.0) -> None:
@@ -168,12 +167,12 @@ class ForceController:
     def step(self, sample: SensorSample, f_ref: float, f_ref_rate: float = 0.0) -> ControlOutput:
         """One period: the sample and the reference F_ref [N] (its rate [N/s]) -> u_v and info."""
         if self.fault:
-            return _faulted(self.fault)
+            return faulted_output(self.fault)
         fault = self._check(sample, f_ref, f_ref_rate)
         if fault:
             self.fault = fault
             self.u_prev = 0.0
-            return _faulted(fault)
+            return faulted_output(fault)
 
         f_fb = sample.f_cell if self._cell_feedback else self._area_a * (sample.p_a - self._alpha * sample.p_b)
         error = f_ref - f_fb
@@ -261,15 +260,32 @@ class ForceController:
         return self._sigma * math.sqrt(dp_b / dp_a)
 
     def _check(self, s: SensorSample, f_ref: float, f_ref_rate: float) -> int:
-        """FAULT_NONE when every input is finite and within its full scale."""
-        p, f, rate, x, v, spool = self._lim
-        if (abs(s.p_a) <= p and abs(s.p_b) <= p and abs(s.p_s) <= p and abs(s.p_t) <= p
-                and abs(s.x_p) <= x and abs(s.v_p) <= v and abs(s.x_v) <= spool
-                and abs(s.f_cell) <= f and abs(f_ref) <= f and abs(f_ref_rate) <= rate):
-            return FAULT_NONE  # NaN fails every comparison, so it cannot pass here
-        values = (s.p_a, s.p_b, s.p_s, s.p_t, s.x_p, s.v_p, s.x_v, s.f_cell, f_ref, f_ref_rate)
-        finite = all(math.isfinite(float(value)) for value in values)
-        return FAULT_OUT_OF_RANGE if finite else FAULT_NOT_FINITE
+        return input_fault(self._lim, s, f_ref, f_ref_rate)
+
+
+def law_gains(config: ControllerConfig):
+    """The PI gains of the configured law: force PI for "pi", flow PI for comp1/comp2, ff's own."""
+    return {"pi": config.force_pi, "comp1": config.flow_pi, "comp2": config.flow_pi,
+            "ff": config.ff_pi}[config.law]
+
+
+def full_scales(config: ControllerConfig) -> tuple[float, ...]:
+    """(pressure, force, force rate, position, velocity, spool) full scales, SI, for input_fault."""
+    lim = config.limits
+    return (lim.pressure, lim.force, lim.force_rate, lim.position, lim.velocity, lim.spool)
+
+
+def input_fault(scales: tuple[float, ...], s: SensorSample, f_ref: float, f_ref_rate: float) -> int:
+    """FAULT_NONE when every input is finite and within its full scale (``full_scales``), else
+    FAULT_OUT_OF_RANGE or FAULT_NOT_FINITE. Checked on the floats, so both laws fault alike."""
+    p, f, rate, x, v, spool = scales
+    if (abs(s.p_a) <= p and abs(s.p_b) <= p and abs(s.p_s) <= p and abs(s.p_t) <= p
+            and abs(s.x_p) <= x and abs(s.v_p) <= v and abs(s.x_v) <= spool
+            and abs(s.f_cell) <= f and abs(f_ref) <= f and abs(f_ref_rate) <= rate):
+        return FAULT_NONE  # NaN fails every comparison, so it cannot pass here
+    values = (s.p_a, s.p_b, s.p_s, s.p_t, s.x_p, s.v_p, s.x_v, s.f_cell, f_ref, f_ref_rate)
+    finite = all(math.isfinite(float(value)) for value in values)
+    return FAULT_OUT_OF_RANGE if finite else FAULT_NOT_FINITE
 
 
 def feedback_force(sample: SensorSample, config: ControllerConfig) -> float:
