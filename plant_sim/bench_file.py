@@ -57,6 +57,9 @@ _SPECS = (
     _Spec("fluid", "cavitation_pressure_bar", "p_cavitation", BAR, 0.0, 1e5),
     _Spec("supply", "supply_pressure_bar", "p_s", BAR, 0.0, 1e9, True),
     _Spec("supply", "tank_pressure_bar", "p_t", BAR, 0.0, 1e8),
+    _Spec("supply", "low_pressure_bar", "p_low", BAR, 0.0, 1e9, True),
+    _Spec("supply", "power_time_constant_s", "tau_power", 1.0, 0.0, 1e3, True),
+    _Spec("supply", "loss_time_constant_s", "tau_loss", 1.0, 0.0, 1e3, True),
     _Spec("friction", "viscous_n_s_per_m", "b_v", 1.0, 0.0, 1e9),
     _Spec("friction", "coulomb_n", "f_c", 1.0, 0.0, 1e8),
     _Spec("friction", "static_n", "f_s", 1.0, 0.0, 1e8),
@@ -70,6 +73,8 @@ _SPECS = (
     _Spec("valve", "flow_path_ratio", "sigma", 1.0, 0.0, 100.0, True),
     _Spec("valve", "laminar_pressure_drop_bar", "dp_laminar", BAR, 0.0, 1e7, True),
     _Spec("leakage", "internal_m3_per_s_pa", "c_le", 1.0, 0.0, 1e-6),
+    _Spec("leakage", "external_a_m3_per_s_pa", "c_a_ext", 1.0, 0.0, 1e-6),
+    _Spec("leakage", "external_b_m3_per_s_pa", "c_b_ext", 1.0, 0.0, 1e-6),
     _Spec("load", "spring_n_per_m", "k_s", 1.0, 0.0, 1e12),
     _Spec("load", "damping_n_s_per_m", "b_p", 1.0, 0.0, 1e12),
 )
@@ -90,6 +95,9 @@ class BenchParameters:
     p_cavitation: float  # absolute pressure floor [Pa]
     p_s: float  # supply pressure [Pa]
     p_t: float  # tank pressure [Pa]
+    p_low: float  # the power unit's low (set-up) supply pressure, p_T < p_low <= p_S [Pa]
+    tau_power: float  # time constant of the supply pressure following a level request [s]
+    tau_loss: float  # time constant of the supply pressure decaying to p_T on a pump trip [s]
     b_v: float  # viscous friction [N s/m]
     f_c: float  # Coulomb friction [N]
     f_s: float  # static friction [N]
@@ -103,6 +111,8 @@ class BenchParameters:
     sigma: float  # flow-path ratio k_vB / k_vA, eq 4.24 [-]
     dp_laminar: float  # laminar transition of the orifice [Pa]
     c_le: float  # internal leakage coefficient, eq 4.10 [m^3/(s Pa)]
+    c_a_ext: float  # external leakage A -> tank, Q = c_a_ext (p_A - p_T) [m^3/(s Pa)]
+    c_b_ext: float  # external leakage B -> tank, Q = c_b_ext (p_B - p_T) [m^3/(s Pa)]
     k_s: float  # load spring [N/m]
     b_p: float  # load damper [N s/m]
 
@@ -212,7 +222,8 @@ def load_bench(path: Path | str = DEFAULT_BENCH) -> BenchParameters:
 
 
 def _check_geometry(bench: BenchParameters, path: Path | str) -> None:
-    """Cross-key checks: a rod thinner than the piston, positive volumes at both end stops."""
+    """Cross-key checks: a rod thinner than the piston, positive volumes at both end stops,
+    p_T < p_low <= p_S."""
     if bench.rod_diameter >= bench.piston_diameter:
         raise BenchFileError(path, "cylinder.rod_diameter_mm", "must be smaller than the piston diameter")
     if bench.v_a0 - bench.area_a * bench.half_stroke <= 0.0:
@@ -229,3 +240,6 @@ def _check_geometry(bench: BenchParameters, path: Path | str) -> None:
         raise BenchFileError(path, "friction.static_n", "static friction must be >= Coulomb friction")
     if bench.p_t >= bench.p_s:
         raise BenchFileError(path, "supply.tank_pressure_bar", "tank pressure must be below supply")
+    if not bench.p_t < bench.p_low <= bench.p_s:
+        raise BenchFileError(path, "supply.low_pressure_bar",
+                             "the low pressure must be above tank and not above supply pressure")

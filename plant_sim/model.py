@@ -9,6 +9,8 @@ The equations are the seed's: orifice flows eqs 4.8-4.9 (4.21-4.22), leakage eq 
 with the slew-rate limit of table 4.1, friction eq 4.14, load eq 4.15, motion eq 4.18, chambers
 eqs 4.19-4.20. What the seed leaves open is decided here and said in ``MODEL.md``: the laminar
 region of the orifice, inelastic end stops at +-L/2, the cavitation floor, the spool travel of +-1.
+Two extensions serve the fault campaign: external leakage from each chamber to tank, and a stuck
+spool (``spool_free`` = 0 multiplies the spool dynamics away).
 
 The right-hand side is written against a small math namespace (``SCALAR`` for one bench in pure
 Python floats, ``ARRAY`` for N benches as numpy vectors), so the single-run path and the
@@ -106,8 +108,11 @@ class Constants(SimpleNamespace):
     """The model's constants as plain attributes: floats for one bench, arrays for a batch."""
 
 
-def constants_of(benches: BenchParameters | list[BenchParameters]) -> Constants:
-    """Collect the constants the right-hand side needs (derived areas included)."""
+def constants_of(benches: BenchParameters | list[BenchParameters], *, spool_stuck=False) -> Constants:
+    """Collect the constants the right-hand side needs (derived areas included).
+
+    ``spool_stuck``: a bool, or one per member of a batch; a stuck spool stays where it is.
+    """
     if isinstance(benches, BenchParameters):
         get = lambda name: getattr(benches, name)  # noqa: E731
     else:
@@ -115,9 +120,12 @@ def constants_of(benches: BenchParameters | list[BenchParameters]) -> Constants:
     names = (
         "area_a", "area_b", "v_a0", "v_b0", "mass", "beta", "beta_knee", "p_cavitation", "p_t",
         "b_v", "f_c", "f_s", "gamma", "c_s", "k_v", "k_vb", "omega_v", "zeta_v", "slew_rate",
-        "c_le", "k_s", "b_p", "half_stroke",
+        "c_le", "c_a_ext", "c_b_ext", "k_s", "b_p", "half_stroke",
     )
     consts = Constants(**{name: get(name) for name in names})
+    # 1.0: the spool follows eq 4.11; 0.0: stuck (dx_v/dt = 0, v_v projected to 0).
+    stuck = np.asarray(spool_stuck, dtype=bool)
+    consts.spool_free = float(not stuck) if stuck.ndim == 0 else np.where(stuck, 0.0, 1.0)
     if not isinstance(benches, BenchParameters):
         for scalar_name in ("dp_laminar",):
             values = {getattr(b, scalar_name) for b in benches}
@@ -129,15 +137,26 @@ def constants_of(benches: BenchParameters | list[BenchParameters]) -> Constants:
     return consts
 
 
+def _leaks_to_tank(c: Constants) -> bool:
+    return bool(np.any(np.asarray(c.c_a_ext) != 0.0) or np.any(np.asarray(c.c_b_ext) != 0.0))
+
+
+def _spool_may_stick(c: Constants) -> bool:
+    return bool(np.any(np.asarray(c.spool_free) != 1.0))
+
+
 def make_derivatives(c: Constants, ops=SCALAR) -> Callable:
     """Build f(state, u_v, p_s, f_in) -> d(state)/dt for the constants ``c`` (eqs 4.8-4.22).
 
     Inputs: u_v valve signal (normalised, clamped to +-1 by the caller), p_s supply pressure [Pa],
-    f_in external force on the piston besides the specimen [N].
+    f_in external force on the piston besides the specimen [N]. External leakage to tank
+    (c_A,ext, c_B,ext) extends eq 4.10; ``c.spool_free`` = 0 freezes the spool (eq 4.11 times 0).
     """
     area_a, area_b, v_a0, v_b0, mass = c.area_a, c.area_b, c.v_a0, c.v_b0, c.mass
     beta, knee, p_cav, p_t = c.beta, c.beta_knee, c.p_cavitation, c.p_t
     k_va, k_vb, dp_lam, c_le = c.k_v, c.k_vb, c.dp_laminar, c.c_le
+    c_a_ext, c_b_ext, free = c.c_a_ext, c.c_b_ext, c.spool_free
+    leaky, sticks = _leaks_to_tank(c), _spool_may_stick(c)  # else skip the terms (speed, same bits)
     w2, two_zw, slew = c.omega_v**2, 2.0 * c.zeta_v * c.omega_v, c.slew_rate
     k_s, b_p, x_max = c.k_s, c.b_p, c.half_stroke
     varying_beta = c.pressure_dependent_beta
@@ -152,9 +171,12 @@ def make_derivatives(c: Constants, ops=SCALAR) -> Callable:
 
     def derivatives(s: State, u_v, p_s, f_in) -> State:
         x_v, v_v, x_p, v_p, p_a, p_b = s
-        # Spool, eq 4.11, with the slew-rate limit acting on the spool velocity.
+        # Spool, eq 4.11, with the slew-rate limit acting on the spool velocity; stuck: free = 0.
         a_v = w2 * (u_v - x_v) - two_zw * v_v
         a_v = select(((v_v >= slew) & (a_v > 0.0)) | ((v_v <= -slew) & (a_v < 0.0)), 0.0, a_v)
+        dx_v = v_v
+        if sticks:
+            dx_v, a_v = free * v_v, free * a_v
         # Flows, eqs 4.8-4.10.
         q_a, q_b = orifice_flows(x_v, p_a, p_b, p_s, p_t, k_va, k_vb, dp_lam, ops)
         q_le = c_le * (p_a - p_b)
@@ -162,17 +184,22 @@ def make_derivatives(c: Constants, ops=SCALAR) -> Callable:
         f_ext = f_in - k_s * x_p - b_p * v_p
         a_p = (p_b * area_b - p_a * area_a - friction_force(v_p, c, ops) + f_ext) / mass
         a_p = select(((x_p >= x_max) & (a_p > 0.0)) | ((x_p <= -x_max) & (a_p < 0.0)), 0.0, a_p)
-        # Chambers, eqs 4.19-4.20.
+        # Chambers, eqs 4.19-4.20, with the leakage of each chamber to tank (extending eq 4.10).
         if varying_beta:
             beta_a = beta * (1.0 - air * ops.exp(-p_a * inv_knee))
             beta_b = beta * (1.0 - air * ops.exp(-p_b * inv_knee))
         else:
             beta_a = beta_b = beta
-        dp_a = beta_a / (v_a0 - x_p * area_a) * (q_a - q_le + v_p * area_a)
-        dp_b = beta_b / (v_b0 + x_p * area_b) * (q_le - q_b - v_p * area_b)
+        q_net_a = q_a - q_le + v_p * area_a
+        q_net_b = q_le - q_b - v_p * area_b
+        if leaky:
+            q_net_a = q_net_a - c_a_ext * (p_a - p_t)
+            q_net_b = q_net_b - c_b_ext * (p_b - p_t)
+        dp_a = beta_a / (v_a0 - x_p * area_a) * q_net_a
+        dp_b = beta_b / (v_b0 + x_p * area_b) * q_net_b
         dp_a = select((p_a <= p_cav) & (dp_a < 0.0), 0.0, dp_a)
         dp_b = select((p_b <= p_cav) & (dp_b < 0.0), 0.0, dp_b)
-        return v_v, a_v, v_p, a_p, dp_a, dp_b
+        return dx_v, a_v, v_p, a_p, dp_a, dp_b
 
     return derivatives
 
@@ -180,14 +207,17 @@ def make_derivatives(c: Constants, ops=SCALAR) -> Callable:
 def make_constraints(c: Constants, ops=SCALAR) -> Callable:
     """Build g(state) -> state that applies the hard limits after each sub-step.
 
-    Spool travel +-1 and slew rate; end stops at +-L/2 (inelastic: the piston stops dead);
-    chamber pressures not below the cavitation floor.
+    Spool travel +-1 and slew rate (a stuck spool has no velocity); end stops at +-L/2
+    (inelastic: the piston stops dead); chamber pressures not below the cavitation floor.
     """
-    slew, x_max, p_cav = c.slew_rate, c.half_stroke, c.p_cavitation
+    slew, x_max, p_cav, free = c.slew_rate, c.half_stroke, c.p_cavitation, c.spool_free
+    sticks = _spool_may_stick(c)
     select, minimum, maximum = ops.select, ops.minimum, ops.maximum
 
     def constrain(s: State) -> State:
         x_v, v_v, x_p, v_p, p_a, p_b = s
+        if sticks:
+            v_v = free * v_v
         v_v = minimum(maximum(v_v, -slew), slew)
         v_v = select(((x_v >= 1.0) & (v_v > 0.0)) | ((x_v <= -1.0) & (v_v < 0.0)), 0.0, v_v)
         x_v = minimum(maximum(x_v, -1.0), 1.0)
@@ -202,7 +232,8 @@ def make_stiffness(c: Constants, ops=SCALAR) -> Callable:
     """Build lam(state, u_v, p_s, dt=0, rate=None) -> an upper estimate of the largest |eigenvalue| [1/s].
 
     Mechanical: viscous + tanh-friction slope at v = 0 over the mass; valve: 2 zeta omega;
-    chambers: beta / V times the orifice slope at the smaller of the two possible pressure drops.
+    chambers: beta / V times the orifice slope at the smaller of the two possible pressure drops
+    plus the leakage coefficients (internal and external); a stuck spool opens no further.
     Given the period dt and ``rate`` (the state derivative at ``state``), the estimate looks one
     period ahead: each drop is first reduced by what the chamber's pressure rate can take off it
     within dt, and when the piston reaches an end stop within dt, by the rate the piston's
@@ -216,6 +247,7 @@ def make_stiffness(c: Constants, ops=SCALAR) -> Callable:
     fixed = ops.maximum(mech, valve)
     lam_slope = 1.0 / math.sqrt(c.dp_laminar)
     x_max, area_a, area_b, p_t, beta = c.half_stroke, c.area_a, c.area_b, c.p_t, c.beta
+    leak_a, leak_b, free = c.c_le + c.c_a_ext, c.c_le + c.c_b_ext, c.spool_free
     abs_, minimum, maximum, sqrt, select = ops.abs, ops.minimum, ops.maximum, ops.sqrt, ops.select
 
     def slope(drop):
@@ -224,7 +256,7 @@ def make_stiffness(c: Constants, ops=SCALAR) -> Callable:
 
     def stiffness(s: State, u_v, p_s, dt: float = 0.0, rate: State | None = None):
         x_v, _, x_p, v_p, p_a, p_b = s
-        opening = maximum(abs_(x_v), minimum(abs_(u_v), 1.0))
+        opening = maximum(abs_(x_v), free * minimum(abs_(u_v), 1.0))
         v_a = c.v_a0 - x_p * area_a
         v_b = c.v_b0 + x_p * area_b
         drop_a = minimum(abs_(p_s - p_a), abs_(p_a - p_t))
@@ -235,8 +267,8 @@ def make_stiffness(c: Constants, ops=SCALAR) -> Callable:
             piston = select(stops, abs_(v_p) * beta, 0.0)
             drop_a = drop_a - dt * (abs_(rate[4]) + piston * area_a / v_a)
             drop_b = drop_b - dt * (abs_(rate[5]) + piston * area_b / v_b)
-        lam_a = beta / v_a * (c.k_v * opening * slope(drop_a) + c.c_le)
-        lam_b = beta / v_b * (c.k_vb * opening * slope(drop_b) + c.c_le)
+        lam_a = beta / v_a * (c.k_v * opening * slope(drop_a) + leak_a)
+        lam_b = beta / v_b * (c.k_vb * opening * slope(drop_b) + leak_b)
         return ops.largest(maximum(fixed, maximum(lam_a, lam_b)))
 
     return stiffness

@@ -1,6 +1,9 @@
 """The plant as a value you step: one bench (:class:`PlantSimulator`) or N at once (:class:`BatchPlant`).
 
-Neither reads a clock: time is ``k * dt``, and the same inputs give the same bits.
+Neither reads a clock: time is ``k * dt``, and the same inputs give the same bits. A
+:class:`PlantSimulator` takes its supply pressure from a
+:class:`~plant_sim.hydraulic_power.HydraulicPowerUnit` and lets a caller change its parameters
+mid-run, keeping the state (the fault campaign: a specimen break, a leak, a stuck spool).
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from plant_sim.bench_file import BenchParameters
+from plant_sim.hydraulic_power import HydraulicPowerUnit
 from plant_sim.model import (
     ARRAY,
     SCALAR,
@@ -52,20 +56,47 @@ def rest_state(bench: BenchParameters, x_p: float = 0.0, p_a: float | None = Non
 
 
 class PlantSimulator:
-    """One bench, stepped one control period at a time (pure-Python floats: fast for one bench)."""
+    """One bench, stepped one control period at a time (pure-Python floats: fast for one bench).
 
-    def __init__(self, bench: BenchParameters, *, dt: float = DEFAULT_DT, state: State | None = None):
+    ``supply``: the power unit feeding the valve (default: one at "high", at its target, so the
+    valve sees the bench's p_S); it is :attr:`supply`, to request levels or fail it.
+    """
+
+    def __init__(self, bench: BenchParameters, *, dt: float = DEFAULT_DT, state: State | None = None,
+                 supply: HydraulicPowerUnit | None = None):
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
-        self.bench = bench
         self.dt = dt
-        self._consts = constants_of(bench)
-        self._step = make_period_step(self._consts, SCALAR)
+        self.supply = HydraulicPowerUnit(bench) if supply is None else supply
+        self._spool_stuck = False
+        self.set_bench(bench)
         self.state: State = rest_state(bench) if state is None else tuple(float(v) for v in state)
         self.k = 0
         self._u_v = 0.0
-        self._p_s = bench.p_s
+        self._p_s = self.supply.p_s
         self._f_in = 0.0
+
+    @property
+    def spool_stuck(self) -> bool:
+        return self._spool_stuck
+
+    def set_bench(self, bench: BenchParameters) -> None:
+        """Use ``bench``'s parameters from the next period on; state, time and supply are kept.
+
+        E.g. a specimen break: ``bench.replace(k_s=0.0, b_p=0.0)``; a leak: a larger ``c_le``,
+        ``c_a_ext`` or ``c_b_ext``. The power unit keeps its own pressures (:attr:`supply`).
+        """
+        self.bench = bench
+        self._rebuild()
+
+    def set_spool_stuck(self, stuck: bool) -> None:
+        """Stick the spool where it is (x_v held, v_v = 0, whatever u_v), or release it."""
+        self._spool_stuck = bool(stuck)
+        self._rebuild()
+
+    def _rebuild(self) -> None:
+        self._consts = constants_of(self.bench, spool_stuck=self._spool_stuck)
+        self._step = make_period_step(self._consts, SCALAR)
 
     @property
     def t(self) -> float:
@@ -74,17 +105,23 @@ class PlantSimulator:
     def step(self, u_v: float, *, p_s: float | None = None, f_ext: float = 0.0) -> PlantSample:
         """Hold u_v (clamped to +-1; NaN counts as 0, a dead valve driver) for one period dt.
 
-        A non-finite supply pressure or external force is refused (ValueError), state untouched.
+        The valve sees the power unit's p_S over the period (its mean, see
+        :meth:`HydraulicPowerUnit.step`), or ``p_s`` [Pa] when given (an imposed supply profile;
+        the unit still advances, so its time stays k dt). A non-finite supply pressure or external
+        force is refused (ValueError), state and supply untouched.
         """
         u_v = 0.0 if u_v != u_v else min(max(float(u_v), -1.0), 1.0)
-        p_s = self.bench.p_s if p_s is None else float(p_s)
+        imposed = None if p_s is None else float(p_s)
         f_ext = float(f_ext)
-        if not (math.isfinite(p_s) and math.isfinite(f_ext)):
-            raise ValueError(f"plant inputs must be finite: p_s={p_s!r} Pa, f_ext={f_ext!r} N")
+        if not ((imposed is None or math.isfinite(imposed)) and math.isfinite(f_ext)):
+            raise ValueError(f"plant inputs must be finite: p_s={imposed!r} Pa, f_ext={f_ext!r} N")
+        held = self.supply.step(self.dt)
+        if imposed is not None:
+            held = imposed
         self._u_v = u_v
-        self._p_s = p_s
         self._f_in = f_ext
-        self.state = self._step(self.state, u_v, self._p_s, self._f_in, self.dt)
+        self.state = self._step(self.state, u_v, held, f_ext, self.dt)
+        self._p_s = self.supply.p_s if imposed is None else imposed
         self.k += 1
         return self.sample()
 
@@ -117,8 +154,7 @@ class BatchPlant:
             raise ValueError("a batch needs at least one bench")
         self.benches = list(benches)
         self.dt = dt
-        self._consts = constants_of(self.benches)
-        self._step = make_period_step(self._consts, ARRAY)
+        self.set_spool_stuck(False)
         rest = [rest_state(b) for b in self.benches]
         self.state: State = tuple(np.array(col, dtype=float) for col in zip(*rest))
         self.k = 0
@@ -126,6 +162,12 @@ class BatchPlant:
 
     def __len__(self) -> int:
         return len(self.benches)
+
+    def set_spool_stuck(self, stuck) -> None:
+        """Stick (True) or release (False) the spool of every member, or per member (length N)."""
+        stuck = np.broadcast_to(np.asarray(stuck, dtype=bool), (len(self.benches),))
+        self._consts = constants_of(self.benches, spool_stuck=stuck)
+        self._step = make_period_step(self._consts, ARRAY)
 
     def step(self, u_v, *, p_s=None, f_ext=0.0) -> State:
         """Advance all members by dt; u_v, p_s, f_ext are scalars or length-N vectors.

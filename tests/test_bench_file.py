@@ -45,6 +45,17 @@ def _default_text():
         (lambda t: t.replace("damping = 1.0 ", "dampnig = 1.0 "), "valve.dampnig"),
         (lambda t: t.replace("chamber_volume_a_at_center_l = 1.910", "chamber_volume_a_at_center_l = 1.0"),
          "cylinder.chamber_volume_a_at_center_l"),
+        (lambda t: t.replace("low_pressure_bar = 30.0", ""), "supply.low_pressure_bar"),
+        (lambda t: t.replace("low_pressure_bar = 30.0", "low_pressure_bar = 300.0"), "supply.low_pressure_bar"),
+        (lambda t: t.replace("low_pressure_bar = 30.0", "low_pressure_bar = 1.0"), "supply.low_pressure_bar"),
+        (lambda t: t.replace("power_time_constant_s = 0.3", "power_time_constant_s = 0.0"),
+         "supply.power_time_constant_s"),
+        (lambda t: t.replace("loss_time_constant_s = 0.03", ""), "supply.loss_time_constant_s"),
+        (lambda t: t.replace("loss_time_constant_s = 0.03", "loss_time_constant_ms = 30.0"),
+         "supply.loss_time_constant_ms"),
+        (lambda t: t.replace("external_a_m3_per_s_pa = 0.0", "external_a_m3_per_s_pa = -1e-12"),
+         "leakage.external_a_m3_per_s_pa"),
+        (lambda t: t.replace("external_b_m3_per_s_pa = 0.0", ""), "leakage.external_b_m3_per_s_pa"),
     ],
 )
 def test_broken_file_names_the_key(tmp_path, edit, key):
@@ -53,6 +64,18 @@ def test_broken_file_names_the_key(tmp_path, edit, key):
         load_bench(path)
     assert info.value.key == key
     assert key in str(info.value)
+
+
+def test_power_unit_and_external_leakage_keys_are_read_in_si(bench):
+    assert (bench.p_low, bench.tau_power, bench.tau_loss) == (30e5, 0.3, 0.03)
+    assert (bench.c_a_ext, bench.c_b_ext) == (0.0, 0.0)
+
+
+def test_replace_keeps_the_low_pressure_between_tank_and_supply(bench):
+    assert bench.replace(p_s=100e5).p_low == 30e5
+    with pytest.raises(BenchFileError) as info:
+        bench.replace(p_s=20e5)
+    assert info.value.key == "supply.low_pressure_bar"
 
 
 def test_cli_refuses_broken_file_with_status_2(tmp_path):
