@@ -1,0 +1,68 @@
+"""One CAN frame as one seqpacket: an 8-byte little-endian header, then 0..64 data bytes.
+
+Header: kind (u8), flags (u8), dlc (u8), pad, arbitration_id (u32). A ``hello`` packet (kind 2)
+names its sender and is the first packet a joiner sends on each connection it opens.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import can
+
+HEADER = struct.Struct("<BBBxI")
+KIND_FRAME = 1
+KIND_HELLO = 2
+VERSION = 1
+MAX_DATA = 64
+MAX_PACKET = 256  # a frame is at most 72 bytes; a hello at most 8 + 1 + name
+
+# flags <-> (extended, remote, error, fd, bitrate_switch, error_state_indicator): bits 0..5
+_FLAGS = [tuple(bool(flags >> bit & 1) for bit in range(6)) for flags in range(256)]
+_FLAGS_OF = {_FLAGS[flags]: flags for flags in range(64)}  # tables: this is the hot path
+
+
+def encode(msg: can.Message) -> bytes:
+    """The packet of ``msg``; ValueError if it cannot be a CAN (FD) frame."""
+    data = msg.data or b""
+    if len(data) > MAX_DATA:
+        raise ValueError(f"CAN frame data of {len(data)} bytes (at most {MAX_DATA})")
+    bits = (msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame, msg.is_fd, msg.bitrate_switch,
+            msg.error_state_indicator)
+    try:
+        flags = _FLAGS_OF[bits]
+    except (KeyError, TypeError):  # truthy values other than True/1, False/0
+        flags = _FLAGS_OF[tuple(map(bool, bits))]
+    try:
+        return HEADER.pack(KIND_FRAME, flags, msg.dlc, msg.arbitration_id) + data
+    except (struct.error, TypeError) as exc:
+        raise ValueError(f"not a CAN frame (id {msg.arbitration_id!r}, dlc {msg.dlc!r}): {exc}") from exc
+
+
+def decode(packet: bytes, timestamp: float, channel: str, is_rx: bool) -> can.Message | None:
+    """The frame in ``packet`` (None if it is no frame); ``timestamp`` in epoch seconds."""
+    if len(packet) < HEADER.size:
+        return None
+    kind, flags, dlc, arbitration_id = HEADER.unpack_from(packet)
+    if kind != KIND_FRAME:
+        return None
+    extended, remote, error, fd, brs, esi = _FLAGS[flags]
+    return can.Message(timestamp=timestamp, arbitration_id=arbitration_id, is_extended_id=extended,
+                       is_remote_frame=remote, is_error_frame=error, channel=channel, dlc=dlc,
+                       data=packet[HEADER.size:], is_fd=fd, is_rx=is_rx, bitrate_switch=brs,
+                       error_state_indicator=esi)
+
+
+def hello(name: str) -> bytes:
+    """The packet that introduces participant ``name`` to a peer."""
+    return HEADER.pack(KIND_HELLO, VERSION, 0, 0) + name.encode()
+
+
+def hello_name(packet: bytes) -> str | None:
+    """The sender's name if ``packet`` is a hello of this protocol version, else None."""
+    if len(packet) < HEADER.size:
+        return None
+    kind, version, _, _ = HEADER.unpack_from(packet)
+    if kind != KIND_HELLO or version != VERSION:
+        return None
+    return packet[HEADER.size:].decode(errors="replace")
