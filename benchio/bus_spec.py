@@ -1,8 +1,10 @@
-"""Which CAN bus to use: ``auto``, ``socketcan:CHANNEL`` or ``remote:URL``, behind one factory.
+"""Which CAN bus to use: ``socketcan:CHANNEL``, ``local:CHANNEL`` or ``remote:URL``, one factory.
 
-SocketCAN (vcan0 for HIL on a Linux PC, can0 on the rig) and the fallback bus (python-can-remote's
-server running python-can's ``virtual`` bus on 127.0.0.1) differ only in this configuration: the
-nodes open whatever :func:`open_bus` gives them.
+SocketCAN (vcan0 for HIL on a Linux PC, can0 on the rig), the local bus (the ``localcan``
+python-can plugin: UNIX sockets in a directory, no server, nothing leaves the machine) and
+python-can-remote (a websocket server on 127.0.0.1) differ only in this configuration: the
+nodes open whatever :func:`open_bus` gives them. ``auto`` (the runner's choice) is resolved in
+``hil``: vcan0 when it is up, else a fresh local channel.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ class BusConfigError(ValueError):
 
 @dataclass(frozen=True)
 class BusSpec:
-    """A CAN bus: ``interface`` is 'socketcan' or 'remote' (the fallback); ``channel`` its name/URL."""
+    """A CAN bus: ``interface`` is 'socketcan', 'local' or 'remote'; ``channel`` its name or URL."""
 
     interface: str
     channel: str
@@ -34,7 +36,8 @@ class BusSpec:
 
     @property
     def is_fallback(self) -> bool:
-        return self.interface == "remote"
+        """A bus that stands in for SocketCAN on a machine without it."""
+        return self.interface in ("local", "remote")
 
 
 def parse_bus(text: str) -> BusSpec | None:
@@ -43,16 +46,16 @@ def parse_bus(text: str) -> BusSpec | None:
         return None
     kind, sep, rest = text.partition(":")
     if not sep or not rest:
-        raise BusConfigError(f"bus {text!r}: expected auto, socketcan:CHANNEL or remote:URL")
-    if kind == "socketcan":
-        return BusSpec("socketcan", rest)
+        raise BusConfigError(f"bus {text!r}: expected auto, socketcan:CHANNEL, local:CHANNEL or remote:URL")
+    if kind in ("socketcan", "local"):
+        return BusSpec(kind, rest)
     if kind == "remote":
         url = rest if "://" in rest else f"ws://{rest}"
         host = url.split("://", 1)[1].split("/", 1)[0].rsplit(":", 1)[0]
         if host not in ("127.0.0.1", "localhost", "[::1]"):
             raise BusConfigError(f"bus {text!r}: the fallback bus is loopback only (127.0.0.1)")
         return BusSpec("remote", url)
-    raise BusConfigError(f"bus {text!r}: unknown kind {kind!r} (socketcan or remote)")
+    raise BusConfigError(f"bus {text!r}: unknown kind {kind!r} (socketcan, local or remote)")
 
 
 def socketcan_status(channel: str = DEFAULT_VCAN) -> tuple[bool, str]:
@@ -82,7 +85,8 @@ def open_node_bus(text: str, node: str) -> tuple[can.BusABC | None, str, int]:
     try:
         spec = parse_bus(text)
         if spec is None:
-            raise BusConfigError(f"the {node} needs a concrete bus (socketcan:CHANNEL or remote:URL), not auto")
+            raise BusConfigError(f"the {node} needs a concrete bus (socketcan:CHANNEL, local:CHANNEL or "
+                                 f"remote:URL), not auto")
         return open_bus(spec), "", 0
     except BusConfigError as exc:
         return None, str(exc), 2
@@ -113,6 +117,8 @@ def open_bus(spec: BusSpec, **kwargs) -> can.BusABC:
             bus = can.Bus(interface="socketcan", channel=spec.channel, **kwargs)
             _enlarge_receive_buffer(bus.socket)
             return bus
+        if spec.interface == "local":
+            return can.Bus(interface="local", channel=spec.channel, **kwargs)
         bus = can.Bus(interface="remote", channel=spec.channel, **kwargs)
         # A frame is a few dozen bytes: without TCP_NODELAY, Nagle's algorithm holds the second of
         # two back-to-back frames until the first is acknowledged (python-can-remote's client does

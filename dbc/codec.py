@@ -26,6 +26,7 @@ import can
 import cantools
 
 from dbc import e2e_protection as e2e
+from dbc.compiled_message import CompiledMessage
 from dbc.database import load_database
 from dbc.errors import (
     E2ECrcError,
@@ -39,13 +40,17 @@ from dbc.frames import (
     BenchCommand,
     BenchReference,
     ControllerStatus,
+    HydraulicCommand,
+    LoopTiming,
     SensorForce,
     SensorHydraulic,
     SensorMotion,
+    SupervisorStatus,
     TransducerSample,
     ValveCommand,
 )
 from dbc.units import Unit, unit_of
+from dbc.vocabulary import check_value_tables
 
 # Field kinds: how a dataclass field maps to its signal.
 SI = "si"  # float, SI <-> DBC unit, range-checked
@@ -78,6 +83,9 @@ LAYOUTS = {
         ("f_cell", "CellForce", SI),
         ("p_t", "PressureTank", SI),
     )),
+    HydraulicCommand: ("HydraulicCommand", (
+        ("level", "PowerLevel", CHOICE),
+    )),
     ControllerStatus: ("ControllerStatus", (
         ("state", "ControllerState", CHOICE),
         ("law", "ActiveLaw", CHOICE),
@@ -89,9 +97,26 @@ LAYOUTS = {
         ("error", "ForceError", SI),
         ("f_ref", "ForceReference", SI),
     )),
+    SupervisorStatus: ("SupervisorStatus", (
+        ("hydraulic_state", "HydraulicState", CHOICE),
+        ("refusal_reason", "RefusalReason", CHOICE),
+        ("refused_request", "RefusedRequest", CHOICE),
+        ("soft_limit_active", "SoftLimitActive", BOOL),
+        ("trip_action", "TripAction", CHOICE),
+        ("active_detectors", "ActiveDetectors", INT),
+        ("invalid_sensors", "InvalidSensors", INT),
+    )),
+    LoopTiming: ("LoopTiming", (
+        ("median_us", "ProcessingMedian", INT),
+        ("p99_us", "ProcessingP99", INT),
+        ("max_us", "ProcessingMax", INT),
+        ("deadline_misses", "DeadlineMisses", INT),
+    )),
     BenchCommand: ("BenchCommand", (
         ("enable", "Enable", BOOL),
         ("reset_fault", "ResetFault", BOOL),
+        ("hold", "Hold", BOOL),
+        ("hydraulic_request", "HydraulicRequest", CHOICE),
         ("law", "ControllerLaw", CHOICE),
         ("switch", "ControllerSwitch", CHOICE),
         ("feedback", "ControllerFeedback", CHOICE),
@@ -115,23 +140,100 @@ SENSOR_FIELDS = {
 }
 
 
-@dataclass(frozen=True, slots=True)
 class _Field:
-    name: str
-    signal: cantools.database.can.Signal
-    kind: str
-    unit: Unit
+    """One dataclass field and its signal, with its encoder and decoder built once.
 
-    @property
-    def tolerance(self) -> float:
-        """Slack on the DBC bounds, as cantools' strict check allows (1e-6 of a step)."""
-        return abs(self.signal.conversion.scale) * 1e-6
+    ``encode(x)`` -> the DBC value cantools packs (every check of strict encoding; EncodeError);
+    ``decode(v)`` -> the field's value from the decoded DBC value (SignalRangeError)."""
+
+    __slots__ = ("name", "signal", "kind", "unit", "tolerance", "encode", "decode")
+
+    def __init__(self, frame: str, name: str, signal: cantools.database.can.Signal, kind: str, unit: Unit):
+        self.name, self.signal, self.kind, self.unit = name, signal, kind, unit
+        self.tolerance = abs(signal.conversion.scale) * 1e-6  # cantools' strict slack on the bounds
+        self.encode = _encoder(frame, self)
+        self.decode = _decoder(frame, self)
+
+
+def _encoder(frame: str, f: _Field):
+    s, unit = f.signal, f.unit
+    if f.kind == SI:
+        lo, hi = s.minimum - f.tolerance, s.maximum + f.tolerance
+        to_dbc = unit.to_dbc
+
+        def encode(x):
+            t = type(x)
+            if (t is not float and t is not int) and (not isinstance(x, numbers.Real) or isinstance(x, bool)):
+                raise EncodeError(frame, s.name, f"{f.name} = {x!r} is not a finite number")
+            if not math.isfinite(x):
+                raise EncodeError(frame, s.name, f"{f.name} = {x!r} is not a finite number")
+            v = to_dbc(float(x))
+            if not lo <= v <= hi:
+                raise EncodeError(frame, s.name, f"{f.name} = {x!r} ({v!r}{_unit(s)}) is outside the DBC range "
+                                                 f"[{s.minimum}, {s.maximum}]{_unit(s)}")
+            return v
+    elif f.kind in (INT, INDEX):
+        lo, hi = s.minimum - f.tolerance, s.maximum + f.tolerance
+        modulo = 1 << s.length
+
+        def encode(x):
+            try:
+                v = operator.index(x)
+            except TypeError:
+                raise EncodeError(frame, s.name, f"{f.name} = {x!r} is not an integer") from None
+            if f.kind == INDEX:
+                return v % modulo
+            if not lo <= v <= hi:
+                raise EncodeError(frame, s.name, f"{f.name} = {x!r} is outside the DBC range "
+                                                 f"[{s.minimum}, {s.maximum}]{_unit(s)}")
+            return v
+    elif f.kind == BOOL:
+        def encode(x):
+            if x not in (0, 1) or not isinstance(x, (bool, int)):
+                raise EncodeError(frame, s.name, f"{f.name} = {x!r} is not a bool")
+            return int(x)
+    else:  # CHOICE
+        numbers_of = {str(name): int(number) for number, name in s.conversion.choices.items()}
+
+        def encode(x):
+            v = numbers_of.get(x) if isinstance(x, str) else None
+            if v is None:
+                raise EncodeError(frame, s.name, f"{f.name} = {x!r} is not one of {list(numbers_of)}")
+            return v
+    return encode
+
+
+def _decoder(frame: str, f: _Field):
+    s, unit = f.signal, f.unit
+    if f.kind == CHOICE:
+        names = {int(number): str(name) for number, name in s.conversion.choices.items()}
+
+        def decode(v):
+            name = names.get(v)
+            if name is None:
+                raise SignalRangeError(frame, f"{s.name} = {v} is not in its value table")
+            return name
+        return decode
+    if f.kind in (SI, INT):
+        half = abs(s.conversion.scale) / 2
+        lo, hi = s.minimum - half, s.maximum + half
+        to_si = unit.to_si
+
+        def decode(v):
+            if not lo <= v <= hi:
+                raise SignalRangeError(frame, f"{s.name} = {v} is outside the DBC range [{s.minimum}, {s.maximum}]")
+            return to_si(float(v)) if f.kind == SI else int(v)
+        return decode
+    if f.kind == BOOL:
+        return bool
+    return int
 
 
 @dataclass(frozen=True, slots=True)
 class _Frame:
     type: type
     message: cantools.database.can.Message
+    packer: CompiledMessage  # cantools' pack/unpack of this message, compiled (bit-for-bit equal)
     data_id: int
     fields: tuple[_Field, ...]
 
@@ -151,6 +253,7 @@ class BenchCodec:
     def __init__(self, *, database: cantools.database.can.Database | None = None,
                  max_lost_frames: int = 2):
         self.database = load_database() if database is None else database
+        check_value_tables(self.database)
         self._frames = {t: _build_frame(self.database, t, name, layout)
                         for t, (name, layout) in LAYOUTS.items()}
         self._by_id = {f.message.frame_id: f for f in self._frames.values()}
@@ -220,7 +323,7 @@ class BenchCodec:
         E2ECounterError (the latter only with ``check_counter``), all FrameError.
         """
         frame = self._checked_frame(msg)
-        signals = frame.message.decode(bytes(msg.data), decode_choices=False, scaling=True)
+        signals = frame.packer.decode(msg.data)
         values = _field_values(frame, signals)
         if check_counter:
             self._rx_counters.check(frame.message.frame_id, frame.name,
@@ -248,6 +351,18 @@ class BenchCodec:
     def decode_bench_reference(self, msg: can.Message) -> BenchReference:
         return self._decode_as(msg, BenchReference)
 
+    def check_counter(self, msg: can.Message) -> None:
+        """The alive-counter check of a frame decoded with ``check_counter=False``, done now.
+
+        A receiver that first checks what a frame says (its sample index, say) and only then
+        whether its counter is in sequence keeps a stale frame from moving the counter state:
+        raises E2ECounterError as :meth:`decode` does.
+        """
+        frame = self._by_id.get(msg.arbitration_id)
+        if frame is None:
+            raise UnknownFrameError(f"0x{msg.arbitration_id:03X}", "identifier not in the DBC")
+        self._rx_counters.check(frame.message.frame_id, frame.name, msg.data[1] & 0x0F)
+
     def lost_frames(self) -> dict[str, int]:
         """Frames lost within tolerance so far, per frame name (counter gaps of 2..max_lost+1)."""
         return {self.frame_name(i): n for i, n in self._rx_counters.lost.items()}
@@ -262,7 +377,7 @@ class BenchCodec:
         """A frame value as the receiver decodes it: encode then decode (strict, no E2E state)."""
         frame = self._frame_of(value)
         payload = _payload(frame, _signal_values(frame, value), counter=0)
-        signals = frame.message.decode(payload, decode_choices=False, scaling=True)
+        signals = frame.packer.decode(payload)
         return frame.type(**_field_values(frame, signals))
 
     def quantise_u_v(self, u_v: float) -> float:
@@ -288,6 +403,17 @@ class BenchCodec:
             x = getattr(sample, name)
             clipped[name] = lo if x < lo else hi if x > hi else x
         return dataclasses.replace(sample, **clipped)
+
+    def sensor_rails(self) -> dict[str, tuple[float, float]]:
+        """Per TransducerSample field, the readings (SI) at or beyond which it is at a rail:
+        the DBC's [min, max] moved inwards by half a quantisation step (a value that encodes to
+        the rail's code is at the rail)."""
+        rails = {}
+        for name, frame_type in SENSOR_FIELDS.items():
+            f = next(f for f in self._frames[frame_type].fields if f.name == name)
+            half = abs(f.signal.conversion.scale) / 2
+            rails[name] = (f.unit.to_si(f.signal.minimum + half), f.unit.to_si(f.signal.maximum - half))
+        return rails
 
     def sensor_range(self, name: str) -> tuple[float, float]:
         """The DBC range of a TransducerSample field in SI, e.g. ``sensor_range('p_a')``."""
@@ -353,103 +479,35 @@ def _build_frame(db, frame_type: type, name: str, layout) -> _Frame:
         if placement != (start, length, "little_endian", False):
             raise ValueError(f"DBC message {name}: {signal_name} must be unsigned "
                              f"{start}|{length}@1")
-    fields = tuple(_Field(field, message.get_signal_by_name(signal), kind,
+    fields = tuple(_Field(name, field, message.get_signal_by_name(signal), kind,
                           unit_of(message.get_signal_by_name(signal).unit))
                    for field, signal, kind in layout)
     mapped = {f.signal.name for f in fields} | set(header)
     unmapped = {s.name for s in message.signals} - mapped
     if unmapped:
         raise ValueError(f"DBC message {name}: signals {sorted(unmapped)} have no codec field")
-    return _Frame(frame_type, message, int(data_id.value), fields)
+    return _Frame(frame_type, message, CompiledMessage(message), int(data_id.value), fields)
 
 
 def _signal_values(frame: _Frame, value) -> dict:
     """A frame value -> {signal: DBC value}, every check of strict encoding done here."""
-    out = {}
-    for f in frame.fields:
-        x = getattr(value, f.name)
-        s = f.signal
-        if f.kind == SI:
-            if not isinstance(x, numbers.Real) or isinstance(x, bool) or not math.isfinite(x):
-                raise EncodeError(frame.name, s.name, f"{f.name} = {x!r} is not a finite number")
-            dbc_value = f.unit.to_dbc(float(x))
-            _check_range(frame, f, dbc_value, shown=f"{f.name} = {x!r} ({dbc_value!r}{_unit(s)})")
-        elif f.kind == INT:
-            dbc_value = _integer(frame, f, x)
-            _check_range(frame, f, dbc_value, shown=f"{f.name} = {x!r}")
-        elif f.kind == INDEX:
-            dbc_value = _integer(frame, f, x) % (1 << s.length)
-        elif f.kind == BOOL:
-            if x not in (0, 1) or not isinstance(x, (bool, int)):
-                raise EncodeError(frame.name, s.name, f"{f.name} = {x!r} is not a bool")
-            dbc_value = int(x)
-        else:  # CHOICE
-            dbc_value = _choice_number(s, x)
-            if dbc_value is None:
-                names = [str(c) for c in s.conversion.choices.values()]
-                raise EncodeError(frame.name, s.name, f"{f.name} = {x!r} is not one of {names}")
-        out[s.name] = dbc_value
-    return out
+    return {f.signal.name: f.encode(getattr(value, f.name)) for f in frame.fields}
 
 
 def _payload(frame: _Frame, signals: dict, *, counter: int) -> bytes:
-    """cantools' strict encoding of the signals with alive counter ``counter`` and CRC 0."""
-    return frame.message.encode({**signals, e2e.COUNTER_SIGNAL: counter, e2e.CRC_SIGNAL: 0},
-                                strict=True)
-
-
-def _choice_number(signal, name) -> int | None:
-    """The raw value of a value-table name, None if ``name`` is not one."""
-    if not isinstance(name, str):
-        return None
-    try:
-        return signal.conversion.choice_to_number(name)
-    except KeyError:
-        return None
-
-
-def _integer(frame: _Frame, f: _Field, x) -> int:
-    try:
-        return operator.index(x)
-    except TypeError:
-        raise EncodeError(frame.name, f.signal.name,
-                          f"{f.name} = {x!r} is not an integer") from None
+    """cantools' strict encoding (compiled) of the signals with alive counter ``counter`` and CRC 0."""
+    signals[e2e.COUNTER_SIGNAL] = counter
+    signals[e2e.CRC_SIGNAL] = 0
+    return frame.packer.encode(signals)
 
 
 def _unit(signal) -> str:
     return f" {signal.unit}" if signal.unit else ""
 
 
-def _check_range(frame: _Frame, f: _Field, dbc_value: float, *, shown: str) -> None:
-    s = f.signal
-    if not s.minimum - f.tolerance <= dbc_value <= s.maximum + f.tolerance:
-        raise EncodeError(frame.name, s.name, f"{shown} is outside the DBC range "
-                                              f"[{s.minimum}, {s.maximum}]{_unit(s)}")
-
-
 def _field_values(frame: _Frame, signals: dict) -> dict:
     """Decoded {signal: DBC value} -> {field: SI value}; SignalRangeError if out of the DBC."""
-    out = {}
-    for f in frame.fields:
-        s = f.signal
-        v = signals[s.name]
-        if f.kind == CHOICE:
-            choice = s.conversion.choices.get(v)
-            if choice is None:
-                raise SignalRangeError(frame.name, f"{s.name} = {v} is not in its value table")
-            out[f.name] = str(choice)
-            continue
-        if f.kind in (SI, INT):
-            half_step = abs(s.conversion.scale) / 2
-            if not s.minimum - half_step <= v <= s.maximum + half_step:
-                raise SignalRangeError(frame.name, f"{s.name} = {v} is outside the DBC range "
-                                                   f"[{s.minimum}, {s.maximum}]")
-        if f.kind == SI:
-            out[f.name] = f.unit.to_si(float(v))
-        elif f.kind == BOOL:
-            out[f.name] = bool(v)
-        else:
-            out[f.name] = int(v)
+    out = {f.name: f.decode(signals[f.signal.name]) for f in frame.fields}
     counter = signals[e2e.COUNTER_SIGNAL]
     if counter >= e2e.COUNTER_MODULO:
         raise SignalRangeError(frame.name, f"{e2e.COUNTER_SIGNAL} = {counter} is not a profile-1 "

@@ -77,9 +77,15 @@ class SignalRangeError(FrameError):
 
 
 class SampleMismatchError(FrameError):
-    """The sensor frames of one sample do not belong together (missing, or another sample index)."""
+    """The sensor frames of one sample do not belong together. ``kind``: 'missing' (a frame of
+    the sample never came), 'interrupted' (a frame of another sample came first) or 'conflict'
+    (two frames of one kind for one sample: a replayed or repeated frame)."""
 
     check = "sample assembly"
+
+    def __init__(self, frame: str, problem: str, *, kind: str = "missing"):
+        self.kind = kind
+        super().__init__(frame, problem)
 
 
 class EncodeError(ValueError):

@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 SAMPLE_INDEX_MODULO = 1 << 16  # SensorForce.SampleIndex / ValveCommand.SampleIndexEcho
-SAMPLE_INDEX_LOW_MODULO = 1 << 4  # SampleIndexLow of SensorHydraulic and SensorMotion
+SAMPLE_INDEX_LOW_MODULO = 1 << 8  # SampleIndexLow of SensorHydraulic and SensorMotion
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -40,7 +40,7 @@ class TransducerSample:
 class SensorHydraulic:
     """First sensor frame of a sample: chamber and supply pressures [Pa]."""
 
-    sample_index_low: int  # sample index mod 16
+    sample_index_low: int  # sample index mod 256
     p_a: float
     p_b: float
     p_s: float
@@ -50,7 +50,7 @@ class SensorHydraulic:
 class SensorMotion:
     """Second sensor frame of a sample: piston position [m], velocity [m/s], spool position [-]."""
 
-    sample_index_low: int  # sample index mod 16
+    sample_index_low: int  # sample index mod 256
     x_p: float
     v_p: float
     x_v: float
@@ -67,29 +67,61 @@ class SensorForce:
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class ControllerStatus:
-    """Controller -> bench PC (frame ControllerStatus)."""
+    """Controller -> bench PC (frame ControllerStatus), 100 Hz."""
 
-    state: str  # "init" | "standby" | "running" | "fault" | "stopped"
+    state: str  # a dbc.vocabulary.BenchState name: "init", "disabled", "active", "fault_disabled", ...
     law: str  # "pi" | "comp1" | "comp2" | "ff"
     switch: str  # "spool" | "valve" | "reference"
     feedback: str  # "pressure" | "cell"
     saturated: bool
     branch: int  # +1 supply-side drop, -1 tank-side, 0 none
-    fault_code: int  # 0 = none; 0..255 (names in the DBC's value table)
+    fault_code: int  # first-out cause, a dbc.vocabulary.FaultCode (0 = none)
     error: float  # F_ref - F [N]
     f_ref: float  # N
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class SupervisorStatus:
+    """Controller -> bench PC (frame SupervisorStatus), 100 Hz: power, refusals, detectors."""
+
+    hydraulic_state: str  # the commanded power level: "off" | "low" | "high"
+    refusal_reason: str = "none"  # a dbc.vocabulary.RefusalReason name
+    refused_request: str = "none"  # a dbc.vocabulary.Request name
+    soft_limit_active: bool = False
+    trip_action: str = "none"  # "none" | "hold" | "stop" | "interlock"
+    active_detectors: int = 0  # bit i: detector FaultCode 32 + i present now
+    invalid_sensors: int = 0  # bit per reading: p_a p_b p_s p_t x_p v_p x_v f_cell
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class LoopTiming:
+    """Controller -> bench PC (frame LoopTiming), 10 Hz: per-sample processing time [us]."""
+
+    median_us: int
+    p99_us: int
+    max_us: int
+    deadline_misses: int
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class HydraulicCommand:
+    """Controller -> power unit (frame HydraulicCommand), 10 Hz and on change."""
+
+    level: str  # "off" | "low" | "high"
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class BenchCommand:
     """Bench PC -> controller, every 100 ms (its heartbeat). Reference shape in BenchReference."""
 
-    enable: bool
+    enable: bool  # the loop closed: HOLD, or ACTIVE unless ``hold``
     law: str  # "pi" | "comp1" | "comp2" | "ff"
     switch: str = "spool"  # "spool" | "valve" | "reference"
     feedback: str = "pressure"  # "pressure" | "cell"
     reference_mode: str = "hold"  # "hold" | "sine" | "step" | "ramp" | "scenario"
     reset_fault: bool = False
+    hold: bool = False  # with enable: hold the force of the moment
+    hydraulic_request: str = "off"  # "off" | "low" | "high"
     scenario_id: int = 0  # preloaded scenario for reference_mode "scenario"
     cycles: float = 0.0  # periods of a sine; 0 = endless
     ramp_time: float = 0.0  # ramp-in of a sine, duration of a ramp [s]
@@ -104,5 +136,6 @@ class BenchReference:
     offset: float = 0.0  # N
 
 
-FRAME_TYPES = (ValveCommand, SensorHydraulic, SensorMotion, SensorForce, ControllerStatus,
-               BenchCommand, BenchReference)
+FRAME_TYPES = (ValveCommand, SensorHydraulic, SensorMotion, SensorForce, HydraulicCommand,
+               ControllerStatus, SupervisorStatus, LoopTiming, BenchCommand, BenchReference)
+SENSOR_FRAME_TYPES = (SensorHydraulic, SensorMotion, SensorForce)

@@ -43,6 +43,7 @@ UNITS = {
     "V": Unit("V", per_si=10),  # valve driver input: +-10 V full scale = normalised u_v +-1
     "Hz": Unit("Hz"),
     "s": Unit("s"),
+    "us": Unit("us", per_si=1_000_000),  # s
     "": Unit(""),
 }
 

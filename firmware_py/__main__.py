@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from firmware_py.controller_config import DEFAULT_CONTROLLER_CONFIG, ConfigError, load_controller_config
@@ -37,32 +38,43 @@ def apply_changes(config, changes: list[tuple[str, object]]):
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m firmware_py", description=__doc__.splitlines()[0])
-    parser.add_argument("--bus", required=True, help="socketcan:CHANNEL or remote:URL (the fallback bus)")
+    parser.add_argument("--bus", required=True, help="socketcan:CHANNEL, local:CHANNEL or remote:URL")
     parser.add_argument("--mode", choices=("lockstep", "realtime"), default="realtime",
                         help="timeouts: realtime = 3 periods; lockstep = the plant waits for us")
     parser.add_argument("--config", default=str(DEFAULT_CONTROLLER_CONFIG), help="controller TOML")
     parser.add_argument("--bench", help="bench file whose datasheet values the controller is told "
-                                        "(geometry, valve, fluid); default: those in --config")
+                                        "(geometry, valve, fluid, friction); default: those in --config")
     parser.add_argument("--change", action="append", type=_parse_change, default=[], metavar="KEY=VALUE",
                         help="override a ControllerConfig field (SI), e.g. constant_p_a=10500000")
     parser.add_argument("--fixed-point", action="store_true", help="the integer control law")
+    parser.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority in real time (1..99)")
+    parser.add_argument("--cpu", type=int, help="pin the loop to this CPU (real time)")
+    parser.add_argument("--stats", help="write the run's figures (JSON) here at exit")
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-
+    from benchio.bus_spec import open_node_bus
+    from benchio.realtime import die_with_parent, no_gc_pauses, realtime_setup
+    from benchio.stats_file import write_stats
     from firmware_py.node import FirmwareNode
-    from hil.bus_config import open_node_bus
-    from plant_sim.bench_file import BenchFileError, load_bench
 
+    parent = os.environ.get("FORCE_BENCH_PARENT_PID")
+    if parent:
+        die_with_parent(int(parent))
     try:
         config = load_controller_config(args.config)
         if args.bench:
-            config = config.with_bench(load_bench(args.bench))
+            from plant_sim.bench_file import BenchFileError, load_bench
+
+            try:
+                config = config.with_bench(load_bench(args.bench))
+            except BenchFileError as exc:
+                raise ConfigError(None, str(exc)) from exc
         if args.change:
             config = apply_changes(config, args.change)
-    except (ConfigError, BenchFileError) as exc:
+    except ConfigError as exc:
         print(f"firmware: error: {exc}", file=sys.stderr)
         return 2
     except TypeError as exc:
@@ -72,15 +84,21 @@ def main(argv: list[str] | None = None) -> int:
     if bus is None:
         print(f"firmware: error: {problem}", file=sys.stderr)
         return status
-    from hil.scheduling import no_gc_pauses, raise_priority
-
     if args.mode == "realtime":
-        print(f"firmware: {raise_priority()}", file=sys.stderr)
+        try:
+            print(f"firmware: {realtime_setup(priority=args.priority, cpu=args.cpu)}", file=sys.stderr)
+        except ValueError as exc:
+            print(f"firmware: error: --priority: {exc}", file=sys.stderr)
+            return 2
+    node = FirmwareNode(bus, config, mode=args.mode, fixed_point=args.fixed_point)
     try:
         with no_gc_pauses():
-            return FirmwareNode(bus, config, mode=args.mode, fixed_point=args.fixed_point).run()
+            status = node.run()
     finally:
         bus.shutdown()
+    if args.stats:
+        write_stats(node.stats(), args.stats)
+    return status
 
 
 if __name__ == "__main__":

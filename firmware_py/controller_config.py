@@ -16,9 +16,11 @@ Why T_s = 1 ms by default, allowed 0.5..1 ms (1..2 kHz):
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
+
+from benchio.toml_schema import flatten, read_toml
+from firmware_py.safety_config import SafetyConfig, safety_from_flat
 
 BAR = 1e5  # Pa
 MM = 1e-3  # m
@@ -102,7 +104,17 @@ class ControllerConfig:
     sigma: float  # k_vB / k_vA, eq 4.24 [-]
     p_s: float  # nominal supply pressure [Pa] (gain design; the law uses the measured p_S)
     p_t: float  # nominal tank pressure [Pa] (gain design; the law uses the measured p_T)
+    mass: float  # moving mass M [kg] (the supervisor's load-cell plausibility, eq 4.18)
+    b_v: float  # viscous friction [N s/m] (eq 4.14, plausibility)
+    f_c: float  # Coulomb friction [N]
+    f_s: float  # static friction [N]
+    gamma: float  # tanh velocity scale of eq 4.14 [m/s]
+    c_s: float  # Stribeck velocity [m/s]
+    omega_v: float  # valve natural frequency [rad/s] (the supervisor's spool model, eq 4.11)
+    zeta_v: float  # valve damping [-]
+    slew_rate: float  # spool slew-rate limit [1/s]
     limits: SensorLimits
+    safety: SafetyConfig
 
     def __post_init__(self):
         _validate(self)
@@ -142,7 +154,9 @@ class ControllerConfig:
         return self.with_changes(
             area_a=bench.area_a, area_b=bench.area_b, stroke=bench.stroke, v_a0=bench.v_a0, v_b0=bench.v_b0,
             beta=bench.beta, q_n=bench.q_n, dp_n=bench.dp_n, sigma=bench.sigma,
-            p_s=bench.p_s, p_t=bench.p_t,
+            p_s=bench.p_s, p_t=bench.p_t, mass=bench.mass, b_v=bench.b_v, f_c=bench.f_c, f_s=bench.f_s,
+            gamma=bench.gamma, c_s=bench.c_s, omega_v=bench.omega_v, zeta_v=bench.zeta_v,
+            slew_rate=bench.slew_rate,
         )
 
 
@@ -183,6 +197,15 @@ _NUMBERS = (
     _Number("bench.flow_path_ratio", "sigma", 1.0, 0.0, 100.0),
     _Number("bench.supply_pressure_bar", "p_s", BAR, 0.0, 1e4 * BAR),
     _Number("bench.tank_pressure_bar", "p_t", BAR, 0.0, 1e3 * BAR, False),
+    _Number("bench.moving_mass_kg", "mass", 1.0, 0.0, 1e7),
+    _Number("bench.viscous_friction_n_s_per_m", "b_v", 1.0, 0.0, 1e9, False),
+    _Number("bench.coulomb_friction_n", "f_c", 1.0, 0.0, 1e8, False),
+    _Number("bench.static_friction_n", "f_s", 1.0, 0.0, 1e8, False),
+    _Number("bench.friction_tanh_velocity_m_s", "gamma", 1.0, 0.0, 10.0),
+    _Number("bench.stribeck_velocity_m_s", "c_s", 1.0, 0.0, 10.0),
+    _Number("bench.valve_natural_frequency_rad_s", "omega_v", 1.0, 0.0, 1e5),
+    _Number("bench.valve_damping", "zeta_v", 1.0, 0.0, 100.0),
+    _Number("bench.valve_slew_rate_per_s", "slew_rate", 1.0, 0.0, 1e6),
     _Number("limits.pressure_bar", "limits.pressure", BAR, 0.0, 1e5 * BAR),
     _Number("limits.force_kn", "limits.force", KN, 0.0, 1e9 * KN),
     _Number("limits.force_rate_kn_per_s", "limits.force_rate", KN, 0.0, 1e12 * KN),
@@ -240,6 +263,8 @@ def _validate(config: ControllerConfig) -> None:
             raise ConfigError(section, "must be a PIGains")
     if not isinstance(config.limits, SensorLimits):
         raise ConfigError("limits", "must be a SensorLimits")
+    if not isinstance(config.safety, SafetyConfig):
+        raise ConfigError("safety", "must be a SafetyConfig")
     for spec in _NUMBERS:
         if spec.key in _DERIVED:
             continue
@@ -266,27 +291,6 @@ def _validate(config: ControllerConfig) -> None:
         raise ConfigError("bench.chamber_volume_b_at_center_l", "chamber B would be empty at x_p = -L/2")
 
 
-def _read(path: Path) -> dict:
-    try:
-        with path.open("rb") as handle:
-            return tomllib.load(handle)
-    except FileNotFoundError as exc:
-        raise ConfigError(None, "file not found", path=path) from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(None, f"not valid TOML ({exc})", path=path) from exc
-
-
-def _flatten(table: dict, prefix: str = "") -> dict[str, object]:
-    flat = {}
-    for name, value in table.items():
-        key = f"{prefix}{name}"
-        if isinstance(value, dict):
-            flat.update(_flatten(value, f"{key}."))
-        else:
-            flat[key] = value
-    return flat
-
-
 def load_controller_config(path: Path | str = DEFAULT_CONTROLLER_CONFIG, **overrides) -> ControllerConfig:
     """Read and validate a controller TOML, then apply ``overrides`` (SI, field names).
 
@@ -294,11 +298,12 @@ def load_controller_config(path: Path | str = DEFAULT_CONTROLLER_CONFIG, **overr
     unknown (misspelt) key.
     """
     path = Path(path)
-    flat = _flatten(_read(path))
+    flat = flatten(read_toml(path, lambda key, problem: ConfigError(key, problem, path=path)))
     specs = {spec.key: spec for spec in _NUMBERS}
     known = set(specs) | {key for key, _, _ in _CHOICES} | {_RATE_KEY}
+    safety = safety_from_flat(flat, lambda key, problem: ConfigError(key, problem, path=path))
     for key in flat:
-        if key not in known:
+        if key not in known and not key.startswith("safety."):
             raise ConfigError(key, "unknown key (misspelt?)", path=path)
     for key in known - _OPTIONAL:
         if key not in flat:
@@ -335,6 +340,8 @@ def load_controller_config(path: Path | str = DEFAULT_CONTROLLER_CONFIG, **overr
             stroke=si["stroke"],
             v_a0=si["v_a0"], v_b0=si["v_b0"], beta=si["beta"], q_n=si["q_n"], dp_n=si["dp_n"],
             sigma=si["sigma"], p_s=si["p_s"], p_t=si["p_t"],
+            mass=si["mass"], b_v=si["b_v"], f_c=si["f_c"], f_s=si["f_s"], gamma=si["gamma"], c_s=si["c_s"],
+            omega_v=si["omega_v"], zeta_v=si["zeta_v"], slew_rate=si["slew_rate"], safety=safety,
             limits=SensorLimits(**{attr.removeprefix("limits."): value for attr, value in si.items()
                                    if attr.startswith("limits.")}),
         )

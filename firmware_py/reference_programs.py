@@ -33,10 +33,19 @@ def seed_steps(dt: float) -> Reference:
     return StepSequence(steps=tuple(steps), dt=dt)
 
 
+HOLD_FORCE_N = 30e3  # the static hold of the fault campaign: the seed sine's amplitude, held
+
+
+def hold_30kn(dt: float) -> Reference:
+    """A static hold at +30 kN (reached by the bumpless start's blend), for holds and their faults."""
+    return StepSequence(steps=((1.0, HOLD_FORCE_N),), dt=dt)
+
+
 # ScenarioId -> (name, factory dt -> Reference). Ids are part of the bus contract: never renumber.
 PROGRAMS: dict[int, tuple[str, Callable[[float], Reference]]] = {
     1: ("seed-sine", seed_sine),
     2: ("seed-steps", seed_steps),
+    3: ("hold-30kn", hold_30kn),
 }
 
 

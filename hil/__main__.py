@@ -17,6 +17,8 @@ SUBCOMMANDS = {
     "list": ("hil.list_command", "list the scenarios"),
     "run": ("hil.run_command", "firmware and plant as processes on a CAN bus"),
     "busload": ("hil.busload", "CAN bus load of the DBC at the loop rate"),
+    "faults": ("hil.faults_command", "the fault campaign: every fault, several moments, each law"),
+    "fuzz": ("hil.fuzz_command", "fuzz the firmware's frame handler and the valve driver"),
 }
 
 

@@ -18,7 +18,7 @@ from dbc.frames import SAMPLE_INDEX_MODULO, SensorForce, SensorHydraulic, Sensor
 from hil.busload import bus_load, frame_bits_worst_case
 from firmware_py.controller_config import ControllerConfig
 from firmware_py.force_loop import feedback_force
-from firmware_py.node import sensors_of
+from firmware_py.frame_io import sensors_of
 from hil.closed_loop import Trace
 from hil.scenarios import Scenario
 

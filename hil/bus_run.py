@@ -1,23 +1,28 @@
 """A HIL run: firmware and plant as separate processes on a CAN bus, recorded and scored.
 
-The runner starts what the run needs (the fallback bus server where SocketCAN is absent, the
-firmware, the plant) as child processes, plays the bench PC (BenchCommand + BenchReference every
-100 ms: law, reference, enable; that frame is also the heartbeat), records every frame with
-python-can's loggers, and stops everything at the end, on an error, or when interrupted.
+The runner starts the firmware and the plant as child processes on the bus (SocketCAN vcan0
+where it is up, else a fresh channel of the local bus), plays the bench PC (BenchCommand +
+BenchReference every 100 ms: hydraulic power, law, reference, enable; that frame is also the
+heartbeat), records every frame with python-can's loggers, and stops everything at the end, on
+an error, or when interrupted.
 
-Order of a run: bus -> recorder -> firmware -> bench PC enables the loop -> the firmware reports
-'running' -> plant. The plant starts last so that sample 0 is the loop's first sample, as in
-``hil sim``; in lockstep the whole run is then deterministic.
+Order of a run: recorder -> firmware -> bench PC requests power and the loop -> the firmware
+reports the request pending (no sample yet) -> plant. The plant starts last so that sample 0 is
+the loop's first sample, as in ``hil sim``; in lockstep the whole run is then deterministic.
+
+What the run reports beside the tracking figures: the firmware's latched faults (first-out,
+when, the action), the valve driver's watchdog closures, the firmware's per-sample processing
+time and late answers, the plant's deadline misses. :func:`run_problems` says what makes a run
+a failed one (the CLI exits non-zero).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import math
+import os
 import signal
 import sys
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,19 +30,20 @@ from pathlib import Path
 import can
 import numpy as np
 
+from benchio.bus_spec import BusSpec, open_bus, parse_bus, socketcan_status
 from dbc import BenchCodec, BenchCommand, BenchReference
 from firmware_py.reference_programs import program_id
 from hil.bench_pc import BenchPC
-from hil.bus_config import BusSpec, open_bus, socketcan_status
 from hil.bus_log import BusRecord, bus_load_percent, read_record, trace_of
 from hil.closed_loop import Trace, controller_config_for
 from hil.metrics import compute_metrics
 from hil.processes import ChildDied, ProcessGroup, RunError
 from hil.recorder import BusRecorder
-
-__all__ = ["BusRunResult", "RunError", "resolve_bus", "run_on_bus", "write_json"]
 from hil.scenarios import Scenario
 from plant_sim.bench_file import BAR, load_bench
+from plant_sim.faults import FaultSchedule
+
+__all__ = ["BusRunResult", "RunError", "resolve_bus", "run_on_bus", "run_problems", "write_json"]
 
 _PASSED_AS_FRAMES = ("law", "switch", "feedback")  # the bench PC selects these over the bus
 
@@ -48,34 +54,35 @@ class BusRunResult:
     trace: Trace
     record: BusRecord
     plant_stats: dict
+    firmware_stats: dict
 
 
-def resolve_bus(text: str | None) -> tuple[BusSpec | None, str]:
-    """``auto``: vcan0 when it exists and is up, else the fallback bus (None: start one)."""
-    from hil.bus_config import parse_bus
-
+def resolve_bus(text: str | None) -> tuple[BusSpec, str]:
+    """``auto``: vcan0 when it exists and is up, else a fresh channel of the local bus."""
     spec = parse_bus(text or "auto")
     if spec is not None:
         return spec, f"{spec} (as asked)"
     ok, why = socketcan_status()
     if ok:
         return BusSpec("socketcan", "vcan0"), f"socketcan:vcan0 ({why})"
-    return None, f"fallback bus: python-can-remote server on 127.0.0.1 (SocketCAN not usable: {why})"
+    channel = f"hil-{os.getpid()}-{time.monotonic_ns() % 1_000_000}"
+    return BusSpec("local", channel), f"local:{channel} (the local bus; SocketCAN not usable: {why})"
 
 
-def _bench_frames(scenario: Scenario, cfg) -> tuple[BenchCommand, BenchReference]:
+def bench_frames(scenario: Scenario, cfg) -> tuple[BenchCommand, BenchReference]:
+    """The bench PC's request for a scenario: power high, the loop ACTIVE on its preloaded program."""
     try:
         pid = program_id(scenario.reference)
     except ValueError as exc:
         raise RunError(f"scenario {scenario.name}: its reference is not one the firmware has preloaded") from exc
     command = BenchCommand(enable=True, law=cfg.law, switch=cfg.switch, feedback=cfg.feedback,
-                           reference_mode="scenario", scenario_id=pid)
+                           reference_mode="scenario", scenario_id=pid, hydraulic_request="high")
     return command, BenchReference(amplitude=0.0, frequency=1.0, offset=0.0)
 
 
-def _changes_for_firmware(scenario: Scenario) -> list[str]:
+def _changes_for_firmware(scenario: Scenario, supply_pa: float) -> list[str]:
     """The scenario's controller changes as the firmware's ``--change KEY=VALUE`` (SI; gains by field)."""
-    args = []
+    args = ["--change", f"p_s={supply_pa!r}"]
     for key, value in scenario.controller_changes:
         if key in _PASSED_AS_FRAMES:
             continue
@@ -87,43 +94,43 @@ def _changes_for_firmware(scenario: Scenario) -> list[str]:
     return args
 
 
-def _run_processes(scenario: Scenario, spec: BusSpec | None, mode: str, cfg, supply: float, n_samples: int,
+def _pending(recorder: BusRecorder) -> bool:
+    """The firmware has the bench PC's request and waits for the first sample (or has faulted)."""
+    sup, status = recorder.supervisor, recorder.status
+    if status is not None and status.state.startswith("fault"):
+        return True
+    return sup is not None and sup.refused_request == "enable" and sup.refusal_reason == "not_ready"
+
+
+def _run_processes(scenario: Scenario, spec: BusSpec, mode: str, supply: float, n_samples: int,
                    fixed_point: bool, recorder: BusRecorder, command: BenchCommand,
-                   reference: BenchReference) -> tuple[dict, BusSpec]:
-    """Start bus, recorder, firmware, bench PC and plant; run; stop them all. (stats, bus)."""
-    dt = cfg.dt
+                   reference: BenchReference, faults: list[str], seed: int, dt: float) -> tuple[dict, dict]:
+    """Start recorder, firmware, bench PC and plant; run; stop them all. (plant stats, firmware stats)."""
     with ProcessGroup() as children:
         notifier = rec_bus = bench_pc = None
         try:
-            if spec is None:
-                server = children.python("can-server", "hil.fallback_bus",
-                                         *(["--realtime"] if mode == "realtime" else []), stdout=_PIPE)
-                url = _first_line(server.proc, timeout=20.0)
-                if not url.startswith("ws://"):
-                    children.check()
-                    raise RunError(f"the fallback bus server did not start: {server.stderr_tail()}")
-                spec = BusSpec("remote", url)
             bus_arg = str(spec)
             rec_bus = open_bus(spec)
             notifier = can.Notifier(rec_bus, [recorder], timeout=0.05)
 
-            fw_args = ["--bus", bus_arg, "--mode", mode, "--bench", scenario.bench_file,
-                       *_changes_for_firmware(scenario)]
+            fw_stats_path = children.path("firmware-stats.json")
+            fw_args = ["--bus", bus_arg, "--mode", mode, "--bench", scenario.bench_file, "--stats", fw_stats_path,
+                       *_changes_for_firmware(scenario, supply)]
             if fixed_point:
                 fw_args.append("--fixed-point")
             firmware = children.python("firmware", "firmware_py", *fw_args)
             bench_pc = BenchPC(rec_bus, command, reference, recorder)
             bench_pc.start()
-            _wait_for(lambda: recorder.status is not None and recorder.status.state in ("running", "fault"),
-                      children, timeout=30.0, what="the firmware to report 'running'", also=bench_pc.check)
-            if recorder.status.state == "fault":
-                raise RunError(f"the firmware faulted on enable (fault code {recorder.status.fault_code}): "
-                               f"{firmware.stderr_tail()}")
+            _wait_for(lambda: _pending(recorder), children, timeout=30.0,
+                      what="the firmware to report the bench PC's request pending", also=bench_pc.check)
+            if recorder.status is not None and recorder.status.state.startswith("fault"):
+                raise RunError(f"the firmware faulted before the plant started (fault "
+                               f"{recorder.status.fault_code}): {firmware.stderr_tail()}")
 
             stats_path = children.path("plant-stats.json")
             plant_args = ["--bus", bus_arg, "--mode", mode, "--bench", scenario.bench_file,
                           "--supply-bar", repr(supply / BAR), "--rate-hz", repr(1.0 / dt),
-                          "--samples", str(n_samples), "--stats", str(stats_path)]
+                          "--samples", str(n_samples), "--stats", str(stats_path), "--seed", str(seed), *faults]
             plant = children.python("plant", "plant_sim", "serve", *plant_args)
             limit = 60.0 + n_samples * (0.05 if mode == "lockstep" else 2.0 * dt)
             try:
@@ -137,7 +144,7 @@ def _run_processes(scenario: Scenario, spec: BusSpec | None, mode: str, cfg, sup
             # every frame before it too (one bus, one order).
             _wait_for(lambda: recorder.status is not None and recorder.status.state == "stopped",
                       children, timeout=20.0, what="the recorder to see the firmware's last frame")
-            return json.loads(Path(stats_path).read_text()), spec
+            return json.loads(Path(stats_path).read_text()), json.loads(Path(fw_stats_path).read_text())
         finally:
             if bench_pc is not None:
                 bench_pc.stop()
@@ -150,17 +157,20 @@ def _run_processes(scenario: Scenario, spec: BusSpec | None, mode: str, cfg, sup
 
 def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "lockstep",
                duration_s: float | None = None, supply_pa: float | None = None, law: str | None = None,
-               fixed_point: bool = False, log_path: Path | str | None = None,
-               announce=print) -> BusRunResult:
+               fixed_point: bool = False, log_path: Path | str | None = None, faults: list[str] = (),
+               fault_file: str | None = None, seed: int = 0, announce=print) -> BusRunResult:
     """Run ``scenario`` with firmware and plant as processes on a bus; see the module docstring."""
-    cfg = controller_config_for(scenario, law=law)
-    dt = cfg.dt
     supply = scenario.supply_pa if supply_pa is None else float(supply_pa)
+    cfg = controller_config_for(scenario, law=law, supply_pa=supply)
+    dt = cfg.dt
     duration = scenario.duration_s if duration_s is None else float(duration_s)
     n_samples = round(duration / dt)
     if n_samples < 1:
         raise RunError(f"duration {duration} s is shorter than one control period")
-    command, reference = _bench_frames(scenario, cfg)
+    FaultSchedule.from_cli(list(faults))  # refuse a bad --fault here, naming it
+    if fault_file:
+        FaultSchedule.from_toml(fault_file)
+    command, reference = bench_frames(scenario, cfg)
     spec, why = resolve_bus(bus)
     announce(f"bus: {why}")
 
@@ -168,53 +178,81 @@ def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "loc
     recorder = BusRecorder(codec, log_path)
     previous_term = signal.signal(signal.SIGTERM, _raise_interrupt)  # cleanup runs on SIGTERM too
     try:
-        plant_stats, spec = _run_processes(scenario, spec, mode, cfg, supply, n_samples, fixed_point, recorder,
-                                           command, reference)
+        fault_args = [a for f in faults for a in ("--fault", f)] + (["--fault-file", str(fault_file)]
+                                                                      if fault_file else [])
+        plant_stats, fw_stats = _run_processes(scenario, spec, mode, supply, n_samples, fixed_point, recorder,
+                                               command, reference, fault_args, seed, dt)
     finally:
         signal.signal(signal.SIGTERM, previous_term)
     record = read_record(recorder.messages, codec)
     bench = load_bench(scenario.bench_file)
+    if record.first_enabled is None:
+        raise RunError("the loop never ran: no enabled valve command was recorded "
+                       f"(firmware: {fw_stats.get('first_out')}, trips {fw_stats.get('trips')})")
     trace = trace_of(record, scenario, config=cfg, supply_pa=supply, area_a=bench.area_a,
                      area_b=bench.area_b, reference=scenario.reference(dt), fixed_point=fixed_point)
-    metrics = compute_metrics(trace, scenario)
+    trips = fw_stats.get("trips", [])
+    loop_ended = trips[0]["sample"] * dt if trips else None
+    metrics = compute_metrics(trace, scenario, loop_ended_at_s=loop_ended)
     latencies = record.latencies_s() * 1e3
     # A lockstep plant waits for every answer, so it misses no deadline by construction; how many
     # answers took longer than a period is reported beside it (late_answers), in both modes.
-    late_answers = int(np.count_nonzero(latencies > dt * 1e3))
     metrics.update(
-        bus=str(spec) if not spec.is_fallback else f"fallback ({spec})",
+        bus=str(spec) if not spec.is_fallback else f"{spec} (no SocketCAN here)",
         mode=mode,
         frames=record.frames,
         frame_errors=record.frame_errors,
         bus_load_percent=round(bus_load_percent(record, dt=dt, mode=mode), 3),
-        latency_ms_median=_round(float(np.median(latencies))) if latencies.size else math.nan,
-        latency_ms_p99=_round(float(np.percentile(latencies, 99))) if latencies.size else math.nan,
         deadline_misses=int(plant_stats["deadline_misses"]),
-        late_answers=late_answers,
+        late_answers=int(np.count_nonzero(latencies > dt * 1e3)),
         loop_rate_hz=round(plant_stats["loop_rate_hz"], 2),
         samples=plant_stats["samples"],
         wall_s=round(plant_stats["wall_s"], 3),
+        driver_timeouts=int(plant_stats["driver_timeouts"]),
+        firmware_state=fw_stats["state"],
+        first_out=fw_stats["first_out"],
+        trips=trips,
+        firmware_timing_us=fw_stats["timing"],
+        faults_injected=list(faults) + ([f"file {fault_file}"] if fault_file else []),
     )
-    return BusRunResult(metrics=metrics, trace=trace, record=record, plant_stats=plant_stats)
+    if latencies.size:
+        metrics.update(latency_ms_median=round(float(np.median(latencies)), 4),
+                       latency_ms_p99=round(float(np.percentile(latencies, 99)), 4),
+                       latency_ms_p999=round(float(np.percentile(latencies, 99.9)), 4),
+                       latency_ms_max=round(float(latencies.max()), 4))
+    else:
+        metrics.setdefault("omitted", {})["latency_ms_median"] = "no command answered a recorded sample"
+    return BusRunResult(metrics=metrics, trace=trace, record=record, plant_stats=plant_stats,
+                        firmware_stats=fw_stats)
 
 
-_PIPE = -1  # subprocess.PIPE
+def run_problems(metrics: dict, *, expect_fault: set[str] | None = None) -> list[str]:
+    """Why a run failed, in words (empty: it passed).
 
-
-def _round(x: float) -> float:
-    return round(x, 4)
+    A run fails if the firmware latched a fault it was not expected to (``expect_fault``: the
+    first-out names that make the run pass; None: no fault expected), if an expected fault did
+    not come, or if the valve driver's watchdog closed the valve without a latched fault. A figure
+    left out for another reason (a run too short to score) is reported, not a failure.
+    """
+    problems = []
+    first_out = metrics.get("first_out", "none")
+    trips = metrics.get("trips", [])
+    if expect_fault is None:
+        if first_out != "none":
+            t = trips[0] if trips else {}
+            problems.append(f"the firmware latched fault {first_out} ({t.get('action', '?')}) at sample "
+                            f"{t.get('sample', '?')}: {t.get('detail', '')}")
+    elif first_out == "none":
+        problems.append(f"the expected fault ({', '.join(sorted(expect_fault)) or 'any'}) was not detected")
+    elif expect_fault and first_out not in expect_fault:
+        problems.append(f"the firmware latched {first_out}, not the expected {', '.join(sorted(expect_fault))}")
+    if metrics.get("driver_timeouts") and first_out == "none":
+        problems.append(f"the valve driver's watchdog closed the valve {metrics['driver_timeouts']} time(s)")
+    return problems
 
 
 def _raise_interrupt(signum, frame):
     raise KeyboardInterrupt
-
-
-def _first_line(proc, timeout: float) -> str:
-    result: list[str] = []
-    reader = threading.Thread(target=lambda: result.append(proc.stdout.readline().decode().strip()), daemon=True)
-    reader.start()
-    reader.join(timeout)
-    return result[0] if result else ""
 
 
 def _wait_for(condition, children: ProcessGroup, *, timeout: float, what: str, also=None) -> None:
@@ -231,7 +269,7 @@ def _wait_for(condition, children: ProcessGroup, *, timeout: float, what: str, a
 
 def write_json(metrics: dict, path: Path | str) -> None:
     with open(path, "w") as handle:
-        json.dump(metrics, handle, indent=2)
+        json.dump(metrics, handle, indent=2, allow_nan=False)
         handle.write("\n")
 
 

@@ -79,13 +79,16 @@ class Trace:
         np.savetxt(path, data, delimiter=",", header=",".join(cols), comments="", fmt="%.9g")
 
 
-def controller_config_for(scenario: Scenario, *, law: str | None = None,
-                          config: ControllerConfig | None = None) -> ControllerConfig:
+def controller_config_for(scenario: Scenario, *, law: str | None = None, config: ControllerConfig | None = None,
+                          supply_pa: float | None = None) -> ControllerConfig:
     """The controller of a scenario: controller.toml, told the bench file's datasheet values
-    (geometry, valve, sigma, nominal p_S; not the run's supply), the law and the scenario's changes."""
+    (geometry, valve, sigma, friction), the working supply pressure of the run (the supervisor's
+    supply window; the law uses the measured p_S), the law and the scenario's changes."""
     base = load_controller_config() if config is None else config
     base = base.with_bench(load_bench(scenario.bench_file))
-    return base.with_changes(law=scenario.law if law is None else law, **dict(scenario.controller_changes))
+    supply = scenario.supply_pa if supply_pa is None else float(supply_pa)
+    return base.with_changes(law=scenario.law if law is None else law, p_s=supply,
+                             **dict(scenario.controller_changes))
 
 
 def sensor_sample_of(sample: PlantSample) -> SensorSample:

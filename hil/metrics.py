@@ -16,7 +16,7 @@ from hil.scenarios import Scenario
 from plant_sim.bench_file import BAR
 
 METRIC_KEYS = ("scenario", "controller", "rate_hz", "supply_bar", "mean_abs_error_n", "max_abs_error_n",
-               "peak_pressure_bar", "saturated_fraction")
+               "peak_pressure_bar", "saturated_fraction")  # the figures of a run that scored
 
 
 def scored_mask(trace: Trace, scenario: Scenario) -> np.ndarray:
@@ -27,26 +27,46 @@ def scored_mask(trace: Trace, scenario: Scenario) -> np.ndarray:
     return (trace.t >= start - half) & (trace.t < end - half)
 
 
-def compute_metrics(trace: Trace, scenario: Scenario) -> dict:
+def compute_metrics(trace: Trace, scenario: Scenario, *, loop_ended_at_s: float | None = None) -> dict:
     """scenario, controller, rate_hz, supply_bar, mean/max |error| [N], peak pressure [bar],
-    saturated fraction; plus fixed_point, the scored window [s] and the fault count."""
+    saturated fraction; plus fixed_point, the scored window [s] and the fault count.
+
+    A figure that cannot be computed is left out and named in ``omitted`` with the reason (never
+    NaN): no sample in the scored window (a run too short to score), or ``loop_ended_at_s`` (the
+    time a latched fault opened the loop) inside the window.
+    """
     window = scored_mask(trace, scenario)
-    error = np.abs(trace.f_ref[window] - trace.f_l[window])
-    saturated = (np.abs(trace.u_unsat[window]) > 1.0) | trace.saturated[window]
-    has_samples = error.size > 0
-    pressures = np.concatenate([trace.p_a, trace.p_b])
-    return {
+    metrics: dict = {
         "scenario": trace.scenario,
         "controller": trace.law,
         "rate_hz": round(trace.rate_hz, 6),
         "supply_bar": round(trace.supply_pa / BAR, 6),
-        "mean_abs_error_n": float(error.mean()) if has_samples else float("nan"),
-        "max_abs_error_n": float(error.max()) if has_samples else float("nan"),
-        "peak_pressure_bar": float(pressures.max() / BAR) if pressures.size else float("nan"),
-        "saturated_fraction": float(saturated.mean()) if has_samples else float("nan"),
         "fixed_point": trace.fixed_point,
         "delay_samples": trace.delay_samples,
-        "scored_from_s": float(trace.t[window][0]) if has_samples else float("nan"),
-        "scored_to_s": float(trace.t[window][-1] + trace.dt) if has_samples else float("nan"),
         "faults": int(np.count_nonzero(trace.fault[window])),
     }
+    omitted: dict[str, str] = {}
+    pressures = np.concatenate([trace.p_a, trace.p_b])
+    if pressures.size:
+        metrics["peak_pressure_bar"] = float(pressures.max() / BAR)
+    else:
+        omitted["peak_pressure_bar"] = "no sample was recorded"
+    start, end = scenario.scored_window_s()
+    reason = None
+    if not np.any(window):
+        reason = (f"the run is too short to score: the scored window is {start:g}-{end:g} s, the run has "
+                  f"{trace.t.size} samples ({trace.t.size * trace.dt:g} s)")
+    elif loop_ended_at_s is not None and loop_ended_at_s < end:
+        reason = f"a latched fault opened the loop at {loop_ended_at_s:.3f} s, inside the scored window"
+    if reason is None:
+        error = np.abs(trace.f_ref[window] - trace.f_l[window])
+        saturated = (np.abs(trace.u_unsat[window]) > 1.0) | trace.saturated[window]
+        metrics.update(mean_abs_error_n=float(error.mean()), max_abs_error_n=float(error.max()),
+                       saturated_fraction=float(saturated.mean()),
+                       scored_from_s=float(trace.t[window][0]), scored_to_s=float(trace.t[window][-1] + trace.dt))
+    else:
+        for key in ("mean_abs_error_n", "max_abs_error_n", "saturated_fraction"):
+            omitted[key] = reason
+    if omitted:
+        metrics["omitted"] = omitted
+    return metrics

@@ -2,7 +2,10 @@
 
 Each child runs in its own process group; :class:`ProcessGroup` stops them in reverse start order
 (SIGTERM, then SIGKILL after a grace period) on normal exit, on an exception, and on SIGINT/SIGTERM
-to the runner. A child that dies on its own is reported by name.
+to the runner. A child that dies on its own is reported by name. A child also ends by itself when
+the runner dies without cleaning up (``kill -9``): it is started with the parent-death signal
+(PR_SET_PDEATHSIG = SIGTERM, set between fork and exec) and knows the runner's pid
+(FORCE_BENCH_PARENT_PID), which the nodes check again at start.
 """
 
 from __future__ import annotations
@@ -14,6 +17,10 @@ import sys
 import tempfile
 import time
 from dataclasses import dataclass, field
+
+from benchio.realtime import die_with_parent
+
+PARENT_PID_ENV = "FORCE_BENCH_PARENT_PID"
 
 
 @dataclass
@@ -61,9 +68,12 @@ class ProcessGroup:
 
     def start(self, name: str, argv: list[str], *, stdout=subprocess.DEVNULL) -> Child:
         stderr_path = self.path(f"{name}.stderr")
+        parent = os.getpid()
+        env = {**os.environ, PARENT_PID_ENV: str(parent)}
         with open(stderr_path, "w") as stderr:
             proc = subprocess.Popen(
                 argv, stdout=stdout, stderr=stderr, stdin=subprocess.DEVNULL, start_new_session=True,
+                env=env, preexec_fn=lambda: die_with_parent(parent),
             )
         child = Child(name, proc, stderr_path)
         self.children.append(child)

@@ -8,6 +8,7 @@ from pathlib import Path
 import can
 
 from dbc import BenchCodec, ControllerStatus, FrameError
+from dbc.frames import SupervisorStatus
 
 
 class BusRecorder(can.Listener):
@@ -21,7 +22,9 @@ class BusRecorder(can.Listener):
         self.messages: list[can.Message] = []
         self.codec = codec
         self.status: ControllerStatus | None = None
+        self.supervisor: SupervisorStatus | None = None
         self.status_id = codec.frame_id(ControllerStatus)
+        self.supervisor_id = codec.frame_id(SupervisorStatus)
         self.logger = None if log_path is None else can.Logger(str(log_path))
         self._lock = threading.Lock()
 
@@ -30,11 +33,15 @@ class BusRecorder(can.Listener):
             self.messages.append(msg)
             if self.logger is not None:
                 self.logger.on_message_received(msg)
-        if msg.arbitration_id == self.status_id:
+        if msg.arbitration_id in (self.status_id, self.supervisor_id):
             try:
-                self.status = self.codec.decode(msg, check_counter=False)
+                frame = self.codec.decode(msg, check_counter=False)
             except FrameError:
-                pass
+                return
+            if isinstance(frame, ControllerStatus):
+                self.status = frame
+            else:
+                self.supervisor = frame
 
     def stop(self) -> None:
         with self._lock:

@@ -1,6 +1,8 @@
-"""The fallback CAN bus: python-can-remote's server over python-can's ``virtual`` bus, loopback only.
+"""python-can-remote's server over python-can's ``virtual`` bus, loopback only (``--bus remote:URL``).
 
-``python -m hil.fallback_bus`` binds 127.0.0.1 on a free port (never 0.0.0.0), prints
+The local bus (``localcan``) replaced it as the bus of machines without SocketCAN; it stays for
+comparison (``make bench``) and for tools that speak python-can-remote's websocket protocol.
+``python -m hil.remote_server`` binds 127.0.0.1 on a free port (never 0.0.0.0), prints
 ``ws://127.0.0.1:PORT/`` on its first line of stdout, and serves until SIGTERM/SIGINT. Every client
 gets its own virtual bus on one shared channel, so a frame one client sends reaches all others.
 """
@@ -33,10 +35,10 @@ def serve(port: int = 0, channel: str = "hil") -> None:
         server.server_close()
 
 
-def start_fallback_server(timeout: float = 20.0) -> tuple[subprocess.Popen, str]:
+def start_remote_server(timeout: float = 20.0) -> tuple[subprocess.Popen, str]:
     """Start the server as a child process; returns (process, url) once it listens."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "hil.fallback_bus"],
+        [sys.executable, "-m", "hil.remote_server"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     result: list[str] = []
@@ -47,20 +49,20 @@ def start_fallback_server(timeout: float = 20.0) -> tuple[subprocess.Popen, str]
     if not line.startswith("ws://"):
         proc.kill()
         _, err = proc.communicate(timeout=5)
-        raise RuntimeError(f"the fallback CAN bus server did not start: {err.strip() or 'no output'}")
+        raise RuntimeError(f"the python-can-remote server did not start: {err.strip() or 'no output'}")
     return proc, line
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m hil.fallback_bus", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m hil.remote_server", description=__doc__.splitlines()[0])
     parser.add_argument("--port", type=int, default=0, help="TCP port on 127.0.0.1 (0 = a free one)")
     parser.add_argument("--channel", default="hil", help="virtual bus channel name")
     parser.add_argument("--realtime", action="store_true", help="raise the server's CPU priority (root)")
     args = parser.parse_args(argv)
     if args.realtime:
-        from hil.scheduling import raise_priority
+        from benchio.realtime import realtime_setup
 
-        print(f"can-server: {raise_priority()}", file=sys.stderr)
+        print(f"can-server: {realtime_setup(fifo=False, lock_memory=False)}", file=sys.stderr)
     import logging
 
     logging.getLogger("can_remote").setLevel(logging.WARNING)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 
 from firmware_py.controller_config import LAWS
@@ -19,6 +20,8 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, *, default_scenario:
     parser.add_argument("--supply-bar", type=float, help="supply pressure p_S [bar]; default: the scenario's")
     parser.add_argument("--controller", help=f"control law ({', '.join(LAWS)}); default: the scenario's")
     parser.add_argument("--fixed-point", action="store_true", help="the integer (fixed-point) control law")
+    parser.add_argument("--bench", help="bench file (TOML) of the plant and of the controller's datasheet values; "
+                                        "default: the scenario's")
 
 
 def checked_scenario(args: argparse.Namespace) -> tuple[Scenario | None, str | None]:
@@ -30,4 +33,68 @@ def checked_scenario(args: argparse.Namespace) -> tuple[Scenario | None, str | N
         return None, f"unknown controller {args.controller!r}; known: {', '.join(LAWS)}"
     if args.supply_bar is not None and not (math.isfinite(args.supply_bar) and args.supply_bar > 0.0):
         return None, f"--supply-bar must be a positive number of bar, got {args.supply_bar!r}"
+    if getattr(args, "bench", None):
+        scenario = dataclasses.replace(scenario, bench_file=str(args.bench))
+    from plant_sim.bench_file import BenchFileError, load_bench
+
+    try:
+        bench = load_bench(scenario.bench_file)
+        if args.supply_bar is not None:
+            bench.replace(p_s=args.supply_bar * 1e5)
+    except BenchFileError as exc:
+        return None, str(exc)
     return scenario, None
+
+
+def add_fault_arguments(parser: argparse.ArgumentParser) -> None:
+    """--fault, --fault-file, --seed, --expect-fault."""
+    parser.add_argument("--fault", action="append", default=[], metavar="NAME@TIME[:PARAMS]",
+                        help="inject a fault in the plant (plant_sim/faults.py), e.g. specimen_break@1.5 or "
+                             "sensor_offset@1:sensor=p_a,offset_bar=30; repeatable")
+    parser.add_argument("--fault-file", help="a fault schedule (TOML, [[fault]] tables)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the faults' noise and corruption")
+    parser.add_argument("--expect-fault", action="append", default=None, metavar="CAUSE",
+                        help="the run passes only if the firmware latches this first-out cause "
+                             "(e.g. specimen_break); with --fault and without this, any latched fault passes")
+
+
+def fault_schedule(args: argparse.Namespace):
+    """The FaultSchedule of --fault and --fault-file (FaultScheduleError naming what is wrong)."""
+    from plant_sim.faults import FaultSchedule
+
+    schedule = FaultSchedule.from_cli(args.fault)
+    if args.fault_file:
+        schedule = FaultSchedule.from_toml(args.fault_file).merged(schedule)
+    return schedule
+
+
+def expected_faults(args: argparse.Namespace) -> set[str] | None:
+    """None: no fault expected; an empty set: any fault; else the first-out causes that pass."""
+    if args.expect_fault:
+        return set(args.expect_fault)
+    return set() if (args.fault or args.fault_file) else None
+
+
+def fault_lines(metrics: dict) -> list[str]:
+    """The table's lines on faults, watchdogs and omitted figures."""
+    lines = []
+    for trip in metrics.get("trips", []):
+        lines.append(f"  FAULT {trip['code']} ({trip['action']}) at sample {trip['sample']}: {trip['detail']}")
+    if metrics.get("driver_timeouts"):
+        lines.append(f"  the valve driver's watchdog closed the valve {metrics['driver_timeouts']} time(s)")
+    for key, reason in metrics.get("omitted", {}).items():
+        lines.append(f"  {key} omitted: {reason}")
+    return lines
+
+
+def outcome(args: argparse.Namespace, metrics: dict) -> int:
+    """The exit status of a run: 0 if it held (or latched the fault it was expected to), else 1
+    with the reasons on stderr."""
+    import sys
+
+    from hil.bus_run import run_problems
+
+    problems = run_problems(metrics, expect_fault=expected_faults(args))
+    for problem in problems:
+        print(f"FAILED: {problem}", file=sys.stderr)
+    return 1 if problems else 0

@@ -6,7 +6,7 @@ import argparse
 import math
 import sys
 
-from hil.run_arguments import add_scenario_arguments, checked_scenario
+from hil.run_arguments import add_fault_arguments, add_scenario_arguments, checked_scenario, fault_lines, outcome
 from plant_sim.bench_file import BAR
 
 DEFAULT_SCENARIO = "ff-sine"
@@ -16,12 +16,14 @@ _LOG_SUFFIXES = (".log", ".blf", ".asc")
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_scenario_arguments(parser, default_scenario=DEFAULT_SCENARIO)
     parser.add_argument("--bus", default="auto",
-                        help="auto (vcan0 if up, else the fallback bus), socketcan:CHANNEL or remote:URL")
+                        help="auto (vcan0 if up, else a fresh channel of the local bus), socketcan:CHANNEL, "
+                             "local:CHANNEL or remote:URL")
     parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     parser.add_argument("--duration", type=float, help="run length [s] (default: the scenario's)")
     parser.add_argument("--json", help="write the metrics here")
     parser.add_argument("--log", help="record every frame here: candump .log, .blf or .asc by the suffix")
     parser.add_argument("--png", help="plot of the run (reference and force, error, valve, pressures)")
+    add_fault_arguments(parser)
 
 
 def _fail(message: str, status: int = 2) -> int:
@@ -30,25 +32,39 @@ def _fail(message: str, status: int = 2) -> int:
 
 
 def _table(m: dict) -> str:
+    def fig(key: str, fmt: str, unit: str = "", scale: float = 1.0) -> str:
+        return f"{m[key] * scale:{fmt}}{unit}" if key in m else "-"
+
+    timing = m.get("firmware_timing_us", {})
     rows = [
         ("bus", m["bus"]), ("mode", m["mode"]), ("controller", m["controller"]),
         ("rate", f"{m['rate_hz']:g} Hz (achieved {m['loop_rate_hz']:g} Hz)"),
         ("supply", f"{m['supply_bar']:g} bar"),
-        ("mean |error|", f"{m['mean_abs_error_n']:.0f} N"), ("max |error|", f"{m['max_abs_error_n']:.0f} N"),
-        ("peak pressure", f"{m['peak_pressure_bar']:.1f} bar"),
-        ("saturated", f"{100 * m['saturated_fraction']:.2f} % of samples"),
+        ("mean |error|", fig("mean_abs_error_n", ".0f", " N")), ("max |error|", fig("max_abs_error_n", ".0f", " N")),
+        ("peak pressure", fig("peak_pressure_bar", ".1f", " bar")),
+        ("saturated", fig("saturated_fraction", ".2f", " % of samples", 100.0)),
         ("frames", f"{m['frames']} ({m['frame_errors']} bad)"), ("bus load", f"{m['bus_load_percent']:.1f} %"),
-        ("latency", f"median {m['latency_ms_median']:.3f} ms, p99 {m['latency_ms_p99']:.3f} ms"),
+        ("latency", f"median {fig('latency_ms_median', '.3f')} ms, p99 {fig('latency_ms_p99', '.3f')} ms, "
+                    f"max {fig('latency_ms_max', '.3f')} ms (sensor frame -> its command, bus clock)"),
+        ("firmware", f"processing median {timing.get('median_us', 0):g} us, p99 {timing.get('p99_us', 0):g} us, "
+                     f"max {timing.get('max_us', 0):g} us; {timing.get('late', 0)} answers later than "
+                     f"{timing.get('deadline_us', 0):g} us"),
         ("deadline misses", f"{m['deadline_misses']}" + (" (lockstep: the plant waits)" if m["mode"] == "lockstep"
-                                                          else "") + f"; answers later than a period: {m['late_answers']}"),
+                                                          else f" of {m['samples']} periods")
+         + f"; answers later than a period: {m['late_answers']}"),
+        ("state at end", f"{m['firmware_state']}, first-out fault {m['first_out']}"),
     ]
-    return "\n".join(f"  {name:<16} {value}" for name, value in rows)
+    return "\n".join([f"  {name:<16} {value}" for name, value in rows] + fault_lines(m))
 
 
 def run(args: argparse.Namespace) -> int:
+    import can
+
+    from benchio.bus_spec import BusConfigError
     from firmware_py.controller_config import ConfigError
-    from hil.bus_config import BusConfigError
     from hil.processes import ChildDied
+    from plant_sim.bench_file import BenchFileError
+    from plant_sim.faults import FaultScheduleError
 
     scenario, problem = checked_scenario(args)
     if problem:
@@ -65,9 +81,11 @@ def run(args: argparse.Namespace) -> int:
     try:
         result = run_on_bus(scenario, bus=args.bus, mode=args.mode, duration_s=args.duration,
                             supply_pa=supply_pa, law=args.controller, fixed_point=args.fixed_point,
-                            log_path=args.log)
-    except (BusConfigError, ConfigError) as exc:
+                            log_path=args.log, faults=args.fault, fault_file=args.fault_file, seed=args.seed)
+    except (BusConfigError, ConfigError, BenchFileError, FaultScheduleError) as exc:
         return _fail(str(exc))
+    except can.CanError as exc:
+        return _fail(f"the bus does not open: {exc}", 3)
     except ChildDied as exc:
         return _fail(f"the run failed: {exc}", 1)
     except RunError as exc:
@@ -90,4 +108,4 @@ def run(args: argparse.Namespace) -> int:
             print(f"  wrote {args.png}")
     except OSError as exc:
         return _fail(f"cannot write {exc.filename}: {exc.strerror}")
-    return 0
+    return outcome(args, m)

@@ -18,6 +18,7 @@ from firmware_py.reference import Reference
 from firmware_py.reference_programs import (
     SEED_SINE_FREQUENCY_HZ,
     SEED_STEPS_DURATION_S,
+    hold_30kn,
     seed_sine,
     seed_steps,
 )
@@ -89,6 +90,14 @@ def _steps(name: str, law: str) -> Scenario:
     )
 
 
+def _hold(name: str, law: str) -> Scenario:
+    return Scenario(
+        name=name, law=law, supply_pa=SEED_SUPPLY_PA, bench_file=str(DEFAULT_BENCH), duration_s=HOLD_DURATION_S,
+        reference=hold_30kn, description=f"static hold at +30 kN, spring load: {_LAW_TEXT[law]}",
+    )
+
+
+HOLD_DURATION_S = 3.0
 _MATCHED = ", matched valve sigma = 0.75 (ch. 7)"
 _SEED_GAINS = ", the seed's flow gains (table 6.1; unstable with one sample of bus delay)"
 SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
@@ -108,6 +117,10 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
     _steps("pi-steps", "pi"),
     _steps("comp1-steps", "comp1"),
     _steps("ff-steps", "ff"),
+    _hold("pi-hold", "pi"),
+    _hold("comp1-hold", "comp1"),
+    _hold("comp2-hold", "comp2"),
+    _hold("ff-hold", "ff"),
 )}
 
 # (scenario, supply_bar) -> the seed's figure (sections 5.1.5, 6.3, 6.3.1, 6.3.3, 7.2).

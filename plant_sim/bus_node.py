@@ -1,22 +1,25 @@
-"""The plant as the bench on the bus: valve driver in, transducer frames out (``plant_sim serve``).
+"""The plant as the bench on the bus: transducers out, valve driver and power unit in.
 
-It receives ValveCommand frames, runs the model one period per sample, and publishes each sample
-as the three sensor frames (quantised by the DBC's scaling, clipped at the transducers' ranges).
-Two ways to keep time:
+:class:`BenchIO` is the bench's I/O without a bus or a clock (pure; time is the sample index k):
+- the transducer hub publishes sample k as the three sensor frames (quantised by the DBC's
+  scaling, clipped at the transducers' rails), after the fault injector's sensor and bus faults;
+- the valve driver applies a command only if it answers the current sample (SampleIndexEcho = k,
+  or k - 1 arriving late in real time); a disabling command (ValveEnable = 0) is applied whatever
+  its index, since it can only close the valve. Without a valid command for 3 periods its
+  watchdog closes the valve (u_v = 0);
+- the power unit follows HydraulicCommand; without one for 500 periods (0.5 s) it goes off.
 
+Two ways to keep time around it:
 - :class:`LockstepPlantNode`: sample k+1 exists only once the command answering sample k has
   arrived; a run is then deterministic whatever the OS does. An unanswered sample is re-published
-  after ``resend_s`` (before the controller is enabled, or if a frame was lost).
-- :class:`RealtimePlantNode`: the wall clock sets the pace; a command that is late is not waited
-  for: the valve driver holds the last one it got (and applies a late one when it comes), as a
-  real one does, and the miss is counted.
-
-A driver-disabled command (enable = 0) means a spring-centred valve: u_v = 0.
+  after ``resend_s``. A sample whose frames the fault injector removed or altered is not waited
+  for (nothing could answer it): the driver holds, as in real time.
+- :class:`RealtimePlantNode`: the wall clock sets the pace (absolute deadlines); a late command
+  is not waited for, the miss is counted.
 """
 
 from __future__ import annotations
 
-import json
 import signal
 import sys
 import time
@@ -24,9 +27,15 @@ from dataclasses import asdict, dataclass, field
 
 import can
 
+from benchio import stats_file
+from benchio.realtime import sleep_until
 from dbc import BenchCodec, FrameError, TransducerSample, ValveCommand
-from dbc.frames import SAMPLE_INDEX_MODULO
+from dbc.frames import SAMPLE_INDEX_MODULO, HydraulicCommand
+from plant_sim.faults import FaultInjector
 from plant_sim.simulator import PlantSample, PlantSimulator
+
+DRIVER_TIMEOUT_PERIODS = 3  # the valve driver's watchdog: no valid command for this long -> u_v = 0
+POWER_TIMEOUT_PERIODS = 500  # the power unit's: no HydraulicCommand for this long -> off
 
 
 @dataclass
@@ -35,33 +44,164 @@ class PlantNodeStats:
 
     mode: str
     samples: int = 0  # periods simulated
-    commands: int = 0  # commands that answered the current sample
+    commands: int = 0  # commands that answered their sample in time
+    late_commands: int = 0  # realtime: answers to the previous sample, applied late
     deadline_misses: int = 0  # realtime: periods whose command had not arrived in time
     resends: int = 0  # lockstep: samples re-published while waiting
+    frames_in: int = 0  # every frame received = ignored + lost + frame_errors + power + the valve commands
+    ignored: int = 0  # frames that are not for the bench's I/O (sensor frames, statuses, the bench PC)
+    lost: int = 0  # frames the fault injector removed on their way in
+    power_commands: int = 0
     frame_errors: int = 0
-    stale_commands: int = 0  # commands answering another sample than the current one
+    stale_commands: int = 0  # commands answering an older sample: ignored
+    disabled_commands: int = 0  # commands with ValveEnable = 0
+    enabled_commands: int = 0  # enabled commands applied on time
+    unanswerable: int = 0  # lockstep: samples the fault injector made unanswerable (not waited for)
     overruns: int = 0  # realtime: periods where the plant itself started late
-    driver_timeouts: int = 0  # realtime: times the valve driver closed the valve for lack of commands
+    driver_timeouts: int = 0  # times the valve driver's watchdog closed the valve
+    power_timeouts: int = 0  # times the power unit went off for lack of commands
+    power_level: str = ""  # the power unit's level at the end
     wall_s: float = 0.0
     loop_rate_hz: float = 0.0
+    realtime: str = ""  # what the real-time set-up got
     latencies_s: list[float] = field(default_factory=list, repr=False)
 
 
-def transducer_sample(k: int, s: PlantSample) -> TransducerSample:
+def transducer_sample(k: int, s) -> TransducerSample:
     """The plant's measurements as the sensor hub samples them (sample index mod 2**16)."""
     return TransducerSample(sample_index=k % SAMPLE_INDEX_MODULO, p_a=s.p_a, p_b=s.p_b, p_s=s.p_s, p_t=s.p_t,
                             x_p=s.x_p, v_p=s.v_p, x_v=s.x_v, f_cell=s.f_cell)
 
 
-class _PlantNode:
-    def __init__(self, bus: can.BusABC, plant: PlantSimulator, *, samples: int | None,
-                 codec: BenchCodec | None = None, log=sys.stderr):
-        self.bus = bus
+class BenchIO:
+    """Transducer hub, valve driver and power unit of one plant; see the module docstring."""
+
+    def __init__(self, plant: PlantSimulator, *, codec: BenchCodec | None = None,
+                 faults: FaultInjector | None = None, realtime: bool = False, mode: str | None = None,
+                 log=sys.stderr):
         self.plant = plant
-        self.samples = samples
         self.codec = BenchCodec() if codec is None else codec
+        self.faults = faults
+        self.realtime = realtime
         self.log = log
-        self.u_v = 0.0
+        self.stats = PlantNodeStats(mode=mode or ("realtime" if realtime else "lockstep"))
+        self.k = 0  # the sample published last (or about to be)
+        self.u_v = 0.0  # what the valve driver outputs
+        self.enabled = False  # the driver's output stage is on
+        self.applied = (0.0, False)  # (u_v, enabled) held over the last period closed by advance()
+        self.answered = False  # the command answering sample k has arrived
+        self.unanswerable = False  # sample k's frames did not all reach the bus intact
+        self._got_command = False  # a valid command arrived this period (the watchdog)
+        self._silent = 0
+        self._power_silent = 0
+        self._valve_id = self.codec.frame_id(ValveCommand)
+        self._power_id = self.codec.frame_id(HydraulicCommand)
+
+    def sample(self) -> PlantSample:
+        return self.plant.sample()
+
+    def publish(self) -> list[can.Message]:
+        """Sample k's frames, as they reach the bus."""
+        k = self.k
+        readings = self.plant.sample()
+        if self.faults is not None:
+            readings = self.faults.sensors(k, readings)
+        clean = list(self.codec.encode_sensors(transducer_sample(k, readings), saturate=True))
+        out = clean if self.faults is None else self.faults.outgoing(k, clean)
+        self.unanswerable = not all(any(m is c for m in out) for c in clean)
+        self.answered = False
+        return out
+
+    def receive(self, msg: can.Message) -> bool:
+        """One received frame; True when it is the command that answers sample k.
+
+        Valve commands (the valve driver's, disabled ones counted apart), stale commands, power
+        commands, frames that fail a check, frames lost on the way and frames for others add up
+        to ``frames_in``."""
+        self.stats.frames_in += 1
+        if self.faults is not None and msg.arbitration_id in (self._valve_id, self._power_id):
+            lost = self.faults.incoming(self.k, msg)
+            if lost is None:
+                self.stats.lost += 1
+                if msg.arbitration_id == self._valve_id and not self.realtime and not self.answered:
+                    self.unanswerable = True  # lockstep: the answer was lost on the bus
+                return False
+            msg = lost
+        if msg.arbitration_id not in (self._valve_id, self._power_id) or msg.is_error_frame or msg.is_remote_frame:
+            self.stats.ignored += 1
+            return False
+        try:
+            frame = self.codec.decode(msg)
+        except FrameError as exc:
+            self.stats.frame_errors += 1
+            if self.stats.frame_errors <= 20:
+                print(f"plant: dropped a frame: {exc}", file=self.log)
+            return False
+        if isinstance(frame, HydraulicCommand):
+            self.stats.power_commands += 1
+            self._power_silent = 0
+            if frame.level != self.plant.supply.level:
+                self.plant.supply.request(frame.level)
+            return False
+        return self._valve_command(frame)
+
+    def _valve_command(self, cmd: ValveCommand) -> bool:
+        current = self.k % SAMPLE_INDEX_MODULO
+        previous = (self.k - 1) % SAMPLE_INDEX_MODULO
+        if not cmd.enable:
+            self.stats.disabled_commands += 1
+            self.u_v, self.enabled, self._got_command = 0.0, False, True
+            if cmd.sample_index == current and not self.answered:
+                self.answered = True
+                self.stats.commands += 1
+                return True
+            return False
+        if cmd.sample_index == current and not self.answered:
+            self.u_v, self.enabled, self._got_command, self.answered = cmd.u_v, True, True, True
+            self.stats.commands += 1
+            self.stats.enabled_commands += 1
+            return True
+        if self.realtime and cmd.sample_index == previous and self.k > 0:
+            self.u_v, self.enabled, self._got_command = cmd.u_v, True, True  # late: the newest word on the valve
+            self.stats.late_commands += 1
+            return False
+        self.stats.stale_commands += 1
+        return False
+
+    def frames_accounted(self) -> int:
+        """The sum that must equal frames_in (every frame in exactly one counter)."""
+        s = self.stats
+        return (s.ignored + s.lost + s.power_commands + s.frame_errors + s.stale_commands + s.late_commands
+                + s.disabled_commands + s.enabled_commands)
+
+    def advance(self) -> None:
+        """Close period k: the watchdogs, the plant faults, one plant step; then k += 1."""
+        if not self.answered:
+            self.stats.deadline_misses += self.realtime
+        self._silent = 0 if self._got_command else self._silent + 1
+        self._got_command = False
+        if self._silent == DRIVER_TIMEOUT_PERIODS:
+            self.stats.driver_timeouts += 1
+            print(f"plant: valve driver watchdog: no command for {self._silent} periods; valve to 0", file=self.log)
+        if self._silent >= DRIVER_TIMEOUT_PERIODS:
+            self.u_v, self.enabled = 0.0, False
+        self._power_silent += 1
+        if self._power_silent == POWER_TIMEOUT_PERIODS and self.plant.supply.level != "off":
+            self.stats.power_timeouts += 1
+            self.plant.supply.request("off")
+            print(f"plant: power unit watchdog: no HydraulicCommand for {self._power_silent} periods; "
+                  f"hydraulics off", file=self.log)
+        self.applied = (self.u_v, self.enabled)
+        u = self.u_v if self.faults is None else self.faults.before_step(self.k, self.plant, self.u_v)
+        self.plant.step(u)
+        self.k += 1
+        self.stats.samples = self.k
+        self.stats.power_level = self.plant.supply.level
+
+
+class _PlantNode:
+    def __init__(self, bus: can.BusABC, io: BenchIO, *, samples: int | None, log=sys.stderr):
+        self.bus, self.io, self.samples, self.log = bus, io, samples, log
         self._stop = False
 
     def request_stop(self, *_args) -> None:
@@ -71,144 +211,88 @@ class _PlantNode:
         signal.signal(signal.SIGTERM, self.request_stop)
         signal.signal(signal.SIGINT, self.request_stop)
 
-    def publish(self, k: int) -> float:
-        """Send sample k's three sensor frames; returns the send time (monotonic clock)."""
-        for msg in self.codec.encode_sensors(transducer_sample(k, self.plant.sample()), saturate=True):
+    def _send(self, messages: list[can.Message]) -> float:
+        for msg in messages:
             self.bus.send(msg)
         return time.monotonic()
 
-    def valve_command(self, msg: can.Message, stats: PlantNodeStats) -> ValveCommand | None:
-        """The ValveCommand in ``msg`` if it is one and passes its checks; None otherwise."""
-        try:
-            frame = self.codec.decode(msg)
-        except FrameError as exc:
-            stats.frame_errors += 1
-            if stats.frame_errors <= 20:
-                print(f"plant: dropped a frame: {exc}", file=self.log)
-            return None
-        return frame if isinstance(frame, ValveCommand) else None
+    def _more(self) -> bool:
+        return not self._stop and (self.samples is None or self.io.k < self.samples)
 
-    def command_for(self, msg: can.Message, k: int, stats: PlantNodeStats) -> ValveCommand | None:
-        """The ValveCommand in ``msg`` if it answers sample k; None for anything else."""
-        frame = self.valve_command(msg, stats)
-        if frame is not None and frame.sample_index != k % SAMPLE_INDEX_MODULO:
-            stats.stale_commands += 1
-            return None
-        return frame
-
-    @staticmethod
-    def valve_signal(cmd: ValveCommand) -> float:
-        return cmd.u_v if cmd.enable else 0.0
-
-
-class LockstepPlantNode(_PlantNode):
-    """One period per answered sample: deterministic whatever the timing."""
-
-    def __init__(self, *args, resend_s: float = 1.0, give_up_s: float = 60.0, **kwargs):
-        super().__init__(*args, **kwargs)
-        self.resend_s = resend_s
-        self.give_up_s = give_up_s
-
-    def run(self) -> PlantNodeStats:
-        self._install_signals()
-        stats = PlantNodeStats(mode="lockstep")
-        start = time.monotonic()
-        k = 0
-        sent_at = self.publish(k)
-        waiting_since = sent_at
-        while not self._stop and (self.samples is None or k < self.samples):
-            msg = self.bus.recv(timeout=self.resend_s)
-            now = time.monotonic()
-            cmd = None if msg is None else self.command_for(msg, k, stats)
-            if cmd is None:
-                if now - waiting_since > self.give_up_s:
-                    raise TimeoutError(f"no command answered sample {k} for {self.give_up_s:.0f} s")
-                if now - sent_at >= self.resend_s:
-                    stats.resends += 1
-                    sent_at = self.publish(k)
-                continue
-            stats.commands += 1
-            stats.latencies_s.append(now - sent_at)
-            self.u_v = self.valve_signal(cmd)
-            self.plant.step(self.u_v)
-            k += 1
-            stats.samples = k
-            if self.samples is None or k < self.samples:
-                sent_at = waiting_since = self.publish(k)
+    def _finish(self, start: float) -> PlantNodeStats:
+        stats = self.io.stats
         stats.wall_s = time.monotonic() - start
         stats.loop_rate_hz = stats.samples / stats.wall_s if stats.wall_s > 0 else 0.0
         return stats
 
 
-DRIVER_TIMEOUT_PERIODS = 3  # the valve driver's watchdog: no valid command for this long -> u_v = 0
+class LockstepPlantNode(_PlantNode):
+    """One period per answered sample: deterministic whatever the timing."""
 
-
-class RealtimePlantNode(_PlantNode):
-    """The wall clock sets the pace; late commands are not waited for (the driver holds them).
-
-    The valve driver has a watchdog, as a real one does: without any valid command for
-    ``DRIVER_TIMEOUT_PERIODS`` periods (a dead or hung controller) it closes the valve, u_v = 0.
-    """
+    def __init__(self, bus: can.BusABC, io: BenchIO, *, samples: int | None, resend_s: float = 1.0,
+                 give_up_s: float = 60.0, log=sys.stderr):
+        super().__init__(bus, io, samples=samples, log=log)
+        self.resend_s, self.give_up_s = resend_s, give_up_s
 
     def run(self) -> PlantNodeStats:
         self._install_signals()
-        stats = PlantNodeStats(mode="realtime")
-        dt = self.plant.dt
+        io, stats = self.io, self.io.stats
         start = time.monotonic()
-        k = 0
-        sent_at = self.publish(k)
-        answered = False
-        silent_periods = 0
-        while not self._stop and (self.samples is None or k < self.samples):
-            due = start + (k + 1) * dt
-            got_command = False
-            while True:  # read what arrives until the period is due (at least one look)
+        sent_at = waiting_since = self._send(io.publish())
+        while self._more():
+            if io.unanswerable:
+                stats.unanswerable += 1
+                io.advance()
+                if self._more():
+                    sent_at = waiting_since = self._send(io.publish())
+                continue
+            msg = self.bus.recv(timeout=self.resend_s)
+            now = time.monotonic()
+            if msg is None or not io.receive(msg):
+                if now - waiting_since > self.give_up_s:
+                    raise TimeoutError(f"no command answered sample {io.k} for {self.give_up_s:.0f} s")
+                if now - sent_at >= self.resend_s and not io.unanswerable:
+                    stats.resends += 1
+                    sent_at = self._send(io.publish())
+                continue
+            stats.latencies_s.append(now - sent_at)
+            io.advance()
+            if self._more():
+                sent_at = waiting_since = self._send(io.publish())
+        return self._finish(start)
+
+
+class RealtimePlantNode(_PlantNode):
+    """The wall clock sets the pace; late commands are not waited for (the driver holds)."""
+
+    def run(self) -> PlantNodeStats:
+        self._install_signals()
+        io, stats = self.io, self.io.stats
+        dt = io.plant.dt
+        start = time.monotonic()
+        sent_at = self._send(io.publish())
+        while self._more():
+            due = start + (io.k + 1) * dt
+            while True:  # read what arrives until the period is due (absolute deadline)
                 remaining = due - time.monotonic()
                 msg = self.bus.recv(timeout=max(remaining, 0.0))
                 if msg is None:
                     if remaining <= 0.0:
                         break
                     continue
-                cmd = self.valve_command(msg, stats)
-                if cmd is None:
-                    continue
-                self.u_v = self.valve_signal(cmd)  # the driver applies the newest command it gets
-                got_command = True
-                if cmd.sample_index == k % SAMPLE_INDEX_MODULO and not answered:
-                    answered = True
-                    stats.commands += 1
+                if io.receive(msg):
                     stats.latencies_s.append(time.monotonic() - sent_at)
-                else:
-                    stats.stale_commands += 1
-            if not answered:
-                stats.deadline_misses += 1  # hold the last command, as the valve driver does
-            silent_periods = 0 if got_command else silent_periods + 1
-            if silent_periods == DRIVER_TIMEOUT_PERIODS:
-                stats.driver_timeouts += 1
-                print(f"plant: valve driver watchdog: no command for {silent_periods} periods; valve to 0",
-                      file=self.log)
-            if silent_periods >= DRIVER_TIMEOUT_PERIODS:
-                self.u_v = 0.0
             if time.monotonic() - due > dt:
                 stats.overruns += 1
-            self.plant.step(self.u_v)
-            k += 1
-            stats.samples = k
-            answered = False
-            if self.samples is None or k < self.samples:
-                sent_at = self.publish(k)
-        stats.wall_s = time.monotonic() - start
-        stats.loop_rate_hz = stats.samples / stats.wall_s if stats.wall_s > 0 else 0.0
-        return stats
+            io.advance()
+            if self._more():
+                sleep_until(due)
+                sent_at = self._send(io.publish())
+        return self._finish(start)
 
 
 def write_stats(stats: PlantNodeStats, path: str | None) -> None:
     """The stats as one JSON object (latencies in ms), to ``path`` or stdout."""
     record = asdict(stats)
     record["latencies_ms"] = [round(x * 1e3, 4) for x in record.pop("latencies_s")]
-    text = json.dumps(record)
-    if path:
-        with open(path, "w") as handle:
-            handle.write(text + "\n")
-    else:
-        print(text)
+    stats_file.write_stats(record, path)

@@ -104,10 +104,16 @@ def _linear_command(args: argparse.Namespace) -> int:
 
 
 def _serve_command(args: argparse.Namespace) -> int:
-    from hil.bus_config import open_node_bus
-    from plant_sim.bus_node import LockstepPlantNode, RealtimePlantNode, write_stats
+    from benchio.bus_spec import open_node_bus
+    from benchio.realtime import die_with_parent, no_gc_pauses, realtime_setup
+    from plant_sim.bus_node import BenchIO, LockstepPlantNode, RealtimePlantNode, write_stats
+    from plant_sim.faults import FaultInjector, FaultSchedule, FaultScheduleError
+    from plant_sim.hydraulic_power import HydraulicPowerUnit
     from plant_sim.simulator import PlantSimulator
 
+    parent = os.environ.get("FORCE_BENCH_PARENT_PID")
+    if parent:
+        die_with_parent(int(parent))
     bench = load_bench(args.bench)
     if args.supply_bar is not None:
         if not args.supply_bar > 0.0:
@@ -117,19 +123,31 @@ def _serve_command(args: argparse.Namespace) -> int:
     if not 100.0 <= args.rate_hz <= 10000.0:
         print(f"error: --rate-hz must be within 100..10000, got {args.rate_hz}", file=sys.stderr)
         return 2
+    try:
+        schedule = FaultSchedule.from_cli(args.fault)
+        if args.fault_file:
+            schedule = FaultSchedule.from_toml(args.fault_file).merged(schedule)
+    except FaultScheduleError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    dt = 1.0 / args.rate_hz
+    plant = PlantSimulator(bench, dt=dt, supply=HydraulicPowerUnit(bench, level=args.power))
+    injector = FaultInjector(schedule, dt=dt, seed=args.seed) if schedule.faults else None
     bus, problem, status = open_node_bus(args.bus, "plant")
     if bus is None:
         print(f"error: {problem}", file=sys.stderr)
         return status
-    from hil.scheduling import no_gc_pauses, raise_priority
-
-    plant = PlantSimulator(bench, dt=1.0 / args.rate_hz)
-    node_type = LockstepPlantNode if args.mode == "lockstep" else RealtimePlantNode
-    if args.mode == "realtime":
-        print(f"plant: {raise_priority()}", file=sys.stderr)
+    realtime = args.mode == "realtime"
+    io = BenchIO(plant, faults=injector, realtime=realtime)
+    if realtime:
+        report = realtime_setup(priority=args.priority, cpu=args.cpu)
+        io.stats.realtime = str(report)
+        print(f"plant: {report}", file=sys.stderr)
+    node = (RealtimePlantNode(bus, io, samples=args.samples) if realtime
+            else LockstepPlantNode(bus, io, samples=args.samples))
     try:
         with no_gc_pauses():
-            stats = node_type(bus, plant, samples=args.samples).run()
+            stats = node.run()
     except TimeoutError as exc:
         print(f"plant: {exc}", file=sys.stderr)
         return 4
@@ -161,12 +179,21 @@ def build_parser() -> argparse.ArgumentParser:
     linear.set_defaults(handler=_linear_command)
 
     serve = sub.add_parser("serve", help="the plant as the bench on a CAN bus (valve driver + transducers)")
-    serve.add_argument("--bus", required=True, help="socketcan:CHANNEL or remote:URL (the fallback bus)")
+    serve.add_argument("--bus", required=True, help="socketcan:CHANNEL, local:CHANNEL or remote:URL")
     serve.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     serve.add_argument("--rate-hz", type=float, default=1000.0, help="sample rate = control rate [Hz]")
     serve.add_argument("--samples", type=int, help="stop after this many periods (default: until SIGTERM)")
     serve.add_argument("--supply-bar", type=float, help="supply pressure [bar] (default: the bench file's)")
     serve.add_argument("--stats", help="write the run's statistics (JSON) here instead of stdout")
+    serve.add_argument("--power", choices=("off", "low", "high"), default="high",
+                       help="the power unit's level at start (default: high, a pre-pressurised bench)")
+    serve.add_argument("--fault", action="append", default=[], metavar="NAME@TIME[:PARAMS]",
+                       help="inject a fault (plant_sim/faults.py), e.g. specimen_break@1.5 or "
+                            "sensor_offset@1:sensor=p_a,offset_bar=30; repeatable")
+    serve.add_argument("--fault-file", help="a fault schedule (TOML, [[fault]] tables)")
+    serve.add_argument("--seed", type=int, default=0, help="seed of the faults' noise and corruption")
+    serve.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority in real time (1..99)")
+    serve.add_argument("--cpu", type=int, help="pin the plant to this CPU (real time)")
     _bench_argument(serve)
     serve.set_defaults(handler=_serve_command)
 

@@ -25,8 +25,9 @@ CONFIG = load_controller_config()
 LAWS = ("pi", "comp1", "comp2", "ff")
 SETTINGS = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
+LIM = CONFIG.limits  # the law's full scales: inputs within them must give a bounded output
 pressure = st.floats(min_value=0.0, max_value=400 * BAR)
-any_pressure = st.floats(min_value=-1000 * BAR, max_value=1000 * BAR)  # full scale, noise included
+any_pressure = st.floats(min_value=-LIM.pressure, max_value=LIM.pressure)  # full scale, noise included
 flow = st.floats(min_value=-3e-3, max_value=3e-3)  # +-180 l/min
 sigma = st.sampled_from([1.0, 0.75])  # symmetric and matched valve (chapter 7)
 
@@ -131,9 +132,11 @@ def test_no_jump_at_the_switching_point_beyond_what_the_pressures_imply(case):
 
 sensor = st.builds(
     SensorSample, p_a=any_pressure, p_b=any_pressure, p_s=any_pressure, p_t=any_pressure,
-    x_p=st.floats(min_value=-2.0, max_value=2.0), v_p=st.floats(min_value=-10.0, max_value=10.0),
-    x_v=st.floats(min_value=-2.0, max_value=2.0), f_cell=st.floats(min_value=-1e6, max_value=1e6))
-reference = st.tuples(st.floats(min_value=-1e6, max_value=1e6), st.floats(min_value=-1e8, max_value=1e8))
+    x_p=st.floats(min_value=-LIM.position, max_value=LIM.position),
+    v_p=st.floats(min_value=-LIM.velocity, max_value=LIM.velocity),
+    x_v=st.floats(min_value=-LIM.spool, max_value=LIM.spool), f_cell=st.floats(min_value=-LIM.force, max_value=LIM.force))
+reference = st.tuples(st.floats(min_value=-LIM.force, max_value=LIM.force),
+                      st.floats(min_value=-LIM.force_rate, max_value=LIM.force_rate))
 
 
 @given(st.sampled_from(LAWS), st.sampled_from(["spool", "valve", "reference"]),
@@ -167,7 +170,7 @@ def bench_sample(**changes) -> SensorSample:
     return SensorSample(**values)
 
 
-@given(st.sampled_from(LAWS), st.floats(min_value=200e3, max_value=900e3), st.integers(50, 400),
+@given(st.sampled_from(LAWS), st.floats(min_value=100e3, max_value=LIM.force), st.integers(50, 400),
        st.sampled_from([1.0, -1.0]), st.floats(min_value=100.0, max_value=20e3))
 @settings(max_examples=30, deadline=None)
 def test_anti_windup_integrator_bounded_and_leaves_saturation_quickly(law, error, n_saturated, sign, back):

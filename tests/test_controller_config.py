@@ -82,7 +82,7 @@ def broken(tmp_path, old: str, new: str):
     ("tank_pressure_bar = 1.0", "tank_pressure_bar = 300.0", "bench.tank_pressure_bar"),
     ("tracking_per_s = 150.0", "tracking_per_s = 5000.0", "gains.pi.tracking_per_s"),
     ('model = "chambers"', 'model = "exact"', "gains.ff.model"),
-    ("pressure_bar = 1000.0", "pressure_bar = nan", "limits.pressure_bar"),
+    ("pressure_bar = 400.0", "pressure_bar = nan", "limits.pressure_bar"),
 ])
 def test_broken_files_raise_config_error_naming_the_key(tmp_path, old, new, key):
     with pytest.raises(ConfigError) as info:

@@ -28,18 +28,20 @@ from dbc import (
     ValveCommand,
     load_database,
 )
+from dbc.frames import HydraulicCommand, LoopTiming, SupervisorStatus
+from dbc.vocabulary import BenchState, RefusalReason, Request, TripAction, name_of
 from hil import __main__ as hil_main
 from hil.busload import bus_load, frame_bits_worst_case
 
 CODEC = BenchCodec()  # quantise/saturate only: these touch no counter state
 
 # SI range and bus resolution of every physical field (the DBC's scaling, restated in SI).
-PRESSURE = (0.0, 400e5, 1e3)  # Pa: 0..400 bar, 0.01 bar
+PRESSURE = (-5e5, 400e5, 1e3)  # Pa: -5..400 bar (-5 bar: the under-range rail), 0.01 bar
 RANGES = {
-    "p_a": PRESSURE, "p_b": PRESSURE, "p_s": PRESSURE, "p_t": PRESSURE,
-    "x_p": (-0.35, 0.35, 1e-5),  # m: +-350 mm, 0.01 mm
+    "p_a": PRESSURE, "p_b": PRESSURE, "p_s": (-5e5, 400e5, 1e4), "p_t": PRESSURE,  # p_S in 0.1 bar
+    "x_p": (-0.36, 0.36, 2e-5),  # m: +-360 mm, 0.02 mm
     "v_p": (-3.0, 3.0, 1e-4),  # m/s: 0.1 mm/s
-    "x_v": (-1.0, 1.0, 1e-4),  # normalised: 0.01 %
+    "x_v": (-1.02, 1.02, 5e-4),  # normalised: 0.05 %
     "f_cell": (-150e3, 150e3, 0.5),  # N: 0.0005 kN
     "u_v": (-1.0, 1.0, 1.0 / 32767),  # normalised: 16-bit DAC, +-32767 = +-10 V
     "error": (-300e3, 300e3, 10.0),  # N
@@ -61,6 +63,7 @@ index16 = st.integers(min_value=0, max_value=200_000)
 LAWS = st.sampled_from(["pi", "comp1", "comp2", "ff"])
 SWITCHES = st.sampled_from(["spool", "valve", "reference"])
 FEEDBACKS = st.sampled_from(["pressure", "cell"])
+POWER = st.sampled_from(["off", "low", "high"])
 
 samples = st.builds(TransducerSample, sample_index=index16, p_a=si("p_a"), p_b=si("p_b"),
                     p_s=si("p_s"), p_t=si("p_t"), x_p=si("x_p"), v_p=si("v_p"), x_v=si("x_v"),
@@ -72,15 +75,21 @@ FRAME_VALUES = st.one_of(
     st.builds(SensorMotion, sample_index_low=index16, x_p=si("x_p"), v_p=si("v_p"),
               x_v=si("x_v")),
     st.builds(SensorForce, sample_index=index16, f_cell=si("f_cell"), p_t=si("p_t")),
-    st.builds(ControllerStatus, state=st.sampled_from(["init", "standby", "running", "fault",
-                                                       "stopped"]),
+    st.builds(ControllerStatus, state=st.sampled_from([name_of(s) for s in BenchState]),
               law=LAWS, switch=SWITCHES, feedback=FEEDBACKS, saturated=st.booleans(),
               branch=st.sampled_from([-1, 0, 1]), fault_code=st.integers(0, 255),
               error=si("error"), f_ref=si("f_ref")),
     st.builds(BenchCommand, enable=st.booleans(), law=LAWS, switch=SWITCHES, feedback=FEEDBACKS,
               reference_mode=st.sampled_from(["hold", "sine", "step", "ramp", "scenario"]),
-              reset_fault=st.booleans(), scenario_id=st.integers(0, 255), cycles=si("cycles"),
-              ramp_time=si("ramp_time")),
+              reset_fault=st.booleans(), hold=st.booleans(), hydraulic_request=POWER,
+              scenario_id=st.integers(0, 255), cycles=si("cycles"), ramp_time=si("ramp_time")),
+    st.builds(SupervisorStatus, hydraulic_state=POWER, refusal_reason=st.sampled_from([name_of(r) for r in RefusalReason]),
+              refused_request=st.sampled_from([name_of(r) for r in Request]), soft_limit_active=st.booleans(),
+              trip_action=st.sampled_from([name_of(a) for a in TripAction]),
+              active_detectors=st.integers(0, 2**32 - 1), invalid_sensors=st.integers(0, 255)),
+    st.builds(LoopTiming, median_us=st.integers(0, 4095), p99_us=st.integers(0, 4095), max_us=st.integers(0, 4095),
+              deadline_misses=st.integers(0, 65535)),
+    st.builds(HydraulicCommand, level=POWER),
     st.builds(BenchReference, amplitude=si("amplitude"), frequency=si("frequency"),
               offset=si("offset")),
 )
@@ -118,7 +127,8 @@ def test_database_is_classic_can_at_1_mbit_with_loop_frames_at_1_ms():
     assert all(not m.is_fd and not m.is_extended_frame and m.length <= 8 for m in db.messages)
     cycles = {m.name: m.cycle_time for m in db.messages}
     assert cycles == {"ValveCommand": 1, "SensorHydraulic": 1, "SensorMotion": 1,
-                      "SensorForce": 1, "ControllerStatus": 10, "BenchCommand": 100,
+                      "SensorForce": 1, "HydraulicCommand": 100, "ControllerStatus": 10,
+                      "SupervisorStatus": 10, "LoopTiming": 100, "BenchCommand": 100,
                       "BenchReference": 100}
     data_ids = [m.dbc.attributes["E2EDataID"].value for m in db.messages]
     assert len(set(data_ids)) == len(data_ids)
@@ -137,9 +147,13 @@ def test_golden_sensor_frames():
                               x_p=-0.075, v_p=0.1234567, x_v=0.5, f_cell=30_000.12)
     frames = BenchCodec().encode_sensors(sample)
     assert [(m.arbitration_id, bytes(m.data).hex()) for m in frames] == [
-        (0x110, "675010274c1fa861"),  # index 5 in bits 12-15; 10000, 8012, 25000 x 0.01 bar
-        (0x111, "3350b4e2a7091027"),  # -7500 x 0.01 mm, 1235 x 0.1 mm/s, 5000 x 0.01 %
-        (0x112, "d500a60e05006400"),  # 60000 x 0.0005 kN in bits 12-31, index 5, 100 x 0.01 bar
+        # index 5 in bits 12-19; (100 + 5) / 0.01 = 10500 and 8512 in bits 20-35 and 36-51,
+        # (250 + 5) / 0.1 = 2550 in bits 52-63 (offset -5 bar: the under-range rail)
+        (0x110, "fd5040900214629f"),
+        # index 5; -3750 x 0.02 mm in 20-35, 1235 x 0.1 mm/s in 36-51, 1000 x 0.05 % in 52-63
+        (0x111, "1550a0153f4d803e"),
+        # 60000 x 0.0005 kN in bits 12-31, index 5 in 32-47, (1 + 5) / 0.01 = 600 in 48-63
+        (0x112, "5900a60e05005802"),
     ]
 
 
@@ -168,7 +182,7 @@ def test_decode_of_encode_is_the_quantised_value_within_half_a_step(value):
             step = RANGES[field.name][2]
             assert abs(got - sent) <= step / 2 * (1 + 1e-9) + 1e-12 * abs(sent), field.name
         elif field.name.startswith("sample_index"):
-            modulo = 16 if field.name.endswith("low") else 1 << 16
+            modulo = 256 if field.name.endswith("low") else 1 << 16
             assert got == sent % modulo
         else:
             assert got == sent, field.name
@@ -218,12 +232,24 @@ def test_in_process_quantisation_is_bit_identical_to_the_bus(plant, k):
 
 
 def test_saturation_clips_to_the_transducer_ranges():
-    sample = TransducerSample(sample_index=0, p_a=-2e5, p_b=450e5, p_s=250e5, p_t=1e5, x_p=0.4,
+    sample = TransducerSample(sample_index=0, p_a=-7e5, p_b=450e5, p_s=250e5, p_t=1e5, x_p=0.4,
                               v_p=-4.0, x_v=1.2, f_cell=-200e3)
     clipped = CODEC.saturate_sensors(sample)
     assert (clipped.p_a, clipped.p_b, clipped.x_p, clipped.v_p, clipped.x_v, clipped.f_cell) == (
-        0.0, 400e5, 0.35, -3.0, 1.0, -150e3)
-    assert CODEC.sensor_range("x_p") == (-0.35, 0.35)
+        -5e5, 400e5, 0.36, -3.0, 1.02, -150e3)
+    assert CODEC.sensor_range("x_p") == (-0.36, 0.36)
+
+
+def test_readings_at_a_rail_are_outside_the_valid_interval_and_the_next_step_inside_is_not():
+    rails = CODEC.sensor_rails()
+    for name, (lo, hi, step) in RANGES.items():
+        if name not in rails:
+            continue
+        low, high = rails[name]
+        on_low, on_high = CODEC.sensor_range(name)
+        assert not low < on_low and not on_high < high, name  # a clipped reading is at the rail: invalid
+        inside = CODEC.quantise_sensors(dataclasses.replace(_GOOD_SAMPLE, **{name: on_high - step}))
+        assert low < getattr(inside, name) < high, name  # one quantisation step inside: valid
 
 
 # -- strict encoding ------------------------------------------------------------------------------
@@ -241,7 +267,7 @@ _GOOD_SAMPLE = TransducerSample(sample_index=1, p_a=1e7, p_b=1e7, p_s=2.5e7, p_t
     (BenchReference(amplitude=1e3, frequency=70.0), "ReferenceFrequency"),
     (BenchCommand(enable=True, law="lqr"), "ControllerLaw"),
     (BenchCommand(enable=True, law="pi", reference_mode="chirp"), "ReferenceMode"),
-    (ControllerStatus(state="running", law="pi", switch="spool", feedback="cell", saturated=False,
+    (ControllerStatus(state="active", law="pi", switch="spool", feedback="cell", saturated=False,
                       branch=2, fault_code=0, error=0.0, f_ref=0.0), "CompensatorBranch"),
 ])
 def test_strict_encoding_refuses_and_names_the_signal(value, signal):
@@ -252,9 +278,9 @@ def test_strict_encoding_refuses_and_names_the_signal(value, signal):
 
 
 @pytest.mark.parametrize("field, value, signal", [
-    ("p_a", 400.02e5, "PressureA"), ("p_t", -0.02e5, "PressureTank"),
-    ("x_p", 0.3501, "PistonPosition"), ("v_p", -3.001, "PistonVelocity"),
-    ("x_v", 1.0002, "SpoolPosition"), ("f_cell", 150_001.0, "CellForce"),
+    ("p_a", 400.02e5, "PressureA"), ("p_t", -5.02e5, "PressureTank"),
+    ("x_p", 0.3601, "PistonPosition"), ("v_p", -3.001, "PistonVelocity"),
+    ("x_v", 1.0201, "SpoolPosition"), ("f_cell", 150_001.0, "CellForce"),
     ("f_cell", math.inf, "CellForce"),
 ])
 def test_sensor_values_out_of_range_are_refused_unless_saturated(field, value, signal):
@@ -273,16 +299,34 @@ def test_sample_assembler_refuses_frames_of_another_sample():
     first = codec.encode_sensors(dataclasses.replace(_GOOD_SAMPLE, sample_index=7))
     second = codec.encode_sensors(dataclasses.replace(_GOOD_SAMPLE, sample_index=8))
     assembler = SampleAssembler()
-    assembler.add(codec.decode(first[0]))  # SensorHydraulic of sample 7
-    assembler.add(codec.decode(first[1]))
+    assert assembler.add(codec.decode(first[0])) is None  # SensorHydraulic of sample 7
+    assert assembler.add(codec.decode(first[1])) is None
     codec.decode(first[2])  # SensorForce of sample 7 lost on the way to the assembler
-    assembler.add(codec.decode(second[0]))
-    # SensorMotion of sample 8 lost: its SensorForce finds SensorMotion of sample 7
-    codec.decode(second[1])
-    with pytest.raises(SampleMismatchError, match="SensorMotion"):
+    with pytest.raises(SampleMismatchError, match="while sample ...7 was incomplete") as err:
+        assembler.add(codec.decode(second[0]))  # sample 8 interrupts the incomplete sample 7
+    assert err.value.kind == "interrupted"
+    codec.decode(second[1])  # SensorMotion of sample 8 lost
+    with pytest.raises(SampleMismatchError, match="sample 8: no SensorMotion") as err:
         assembler.add(codec.decode(second[2]))
+    assert err.value.kind == "missing"
     with pytest.raises(SampleMismatchError, match="no SensorHydraulic and SensorMotion"):
         assembler.add(SensorForce(sample_index=9, f_cell=0.0, p_t=0.0))
+
+
+def test_a_second_frame_for_a_filled_slot_refuses_the_sample():
+    """A replayed SensorHydraulic with the sample's index fills the slot first; the genuine one
+    then conflicts, and the sample is refused instead of computed from mixed data."""
+    codec = BenchCodec()
+    old = codec.encode_sensors(dataclasses.replace(_GOOD_SAMPLE, sample_index=7, p_a=300e5))
+    new = codec.encode_sensors(dataclasses.replace(_GOOD_SAMPLE, sample_index=7 + 256))
+    assembler = SampleAssembler()
+    assembler.add(codec.decode(old[0], check_counter=False))  # the replay slips in first
+    assert assembler.conflicts_with(codec.decode(new[0], check_counter=False))
+    for msg in new[:2]:
+        assembler.add(codec.decode(msg, check_counter=False))
+    with pytest.raises(SampleMismatchError, match="two SensorHydraulic frames") as err:
+        assembler.add(codec.decode(new[2], check_counter=False))
+    assert err.value.kind == "conflict"
 
 
 # -- bus load -------------------------------------------------------------------------------------
@@ -295,15 +339,16 @@ def test_worst_case_frame_lengths_from_the_literature():
 def test_bus_load_at_the_nominal_loop_rate_is_at_most_60_percent():
     load = bus_load()
     assert load.loop_rate_hz == 1000.0 and load.bitrate == 1_000_000
-    # four loop frames (6 + 3 x 8 bytes) at 1 kHz, status at 100 Hz, two bench frames at 10 Hz
-    assert load.total_percent == pytest.approx(53.62)
+    # four loop frames (6 + 3 x 8 bytes) at 1 kHz, two status frames at 100 Hz, the power
+    # command (2 bytes), the loop timing and two bench frames at 10 Hz
+    assert load.total_percent == pytest.approx(4 * 13.5 - 2.0 + 2 * 1.35 + 0.075 + 3 * 0.135)
     assert load.total_percent <= 60.0
 
 
 def test_busload_cli_prints_a_table_and_json(capsys):
     assert hil_main.main(["busload"]) == 0
     table = capsys.readouterr().out
-    assert "SensorForce" in table and "53.62 %" in table
+    assert "SensorForce" in table and "55.18 %" in table
     assert hil_main.main(["busload", "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["within_limit"] is True

@@ -1,12 +1,13 @@
-"""Firmware and plant as processes on a real bus: the fallback bus here, vcan0 where it is up.
+"""Firmware and plant as processes on a real bus: the local bus here, vcan0 where it is up.
 
 One behavioural suite, several backends (python-can's back2back idea): every test that takes the
-``bus`` fixture runs on the fallback bus (python-can-remote on 127.0.0.1) and, where SocketCAN's
-vcan0 is up, on socketcan:vcan0 too; elsewhere that variant is skipped with the reason.
+``bus`` fixture runs on a fresh channel of the local bus (the ``localcan`` plugin) and, where
+SocketCAN's vcan0 is up, on socketcan:vcan0 too; elsewhere that variant is skipped with the reason.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import signal
@@ -19,22 +20,23 @@ import can
 import numpy as np
 import pytest
 
+from benchio.bus_spec import open_bus, parse_bus, socketcan_status
 from dbc import BenchCodec, ControllerStatus, ValveCommand
-from firmware_py.force_loop import SensorSample
-from hil.bus_config import open_bus, parse_bus, socketcan_status
-from hil.bus_run import run_on_bus
-from hil.closed_loop import run_closed_loop
-from hil.fallback_bus import start_fallback_server
+from dbc.frames import HydraulicCommand
+from hil.bus_run import run_on_bus, run_problems
+from hil.in_process import run_scenario
+from hil.metrics import compute_metrics
 from hil.scenarios import get_scenario
-from plant_sim.bench_file import load_bench
+from plant_sim.faults import FaultSchedule
 
 ROOT = Path(__file__).resolve().parent.parent
 SOCKETCAN_OK, SOCKETCAN_WHY = socketcan_status("vcan0")
+_channels = itertools.count()
 
 pytestmark = pytest.mark.slow
 
 BUSES = [
-    pytest.param("fallback", id="fallback"),
+    pytest.param("local", id="local"),
     pytest.param("socketcan:vcan0", id="vcan0", marks=[
         pytest.mark.socketcan,
         pytest.mark.skipif(not SOCKETCAN_OK, reason=f"SocketCAN vcan0 not usable here: {SOCKETCAN_WHY}"),
@@ -44,68 +46,65 @@ BUSES = [
 
 @pytest.fixture(params=BUSES)
 def bus(request):
-    """The --bus value of a run: 'remote:URL' of a fresh fallback server, or socketcan:vcan0."""
-    if request.param != "fallback":
-        yield request.param
-        return
-    proc, url = start_fallback_server()
-    try:
-        yield f"remote:{url}"
-    finally:
-        proc.terminate()
-        proc.wait(10)
+    """The --bus value of a run: a fresh local channel, or socketcan:vcan0."""
+    if request.param == "local":
+        return f"local:test-{os.getpid()}-{next(_channels)}"
+    return request.param
 
 
-def _quantised_sim(scenario, duration_s):
-    codec = BenchCodec()
-    return run_closed_loop(scenario, duration_s=duration_s,
-                           sensor_transform=lambda s: codec.quantise_sensors(s, saturate=True),
-                           command_transform=codec.quantise_u_v)
-
-
-@pytest.mark.parametrize("name", ["pi-sine", "comp1-sine"])
-def test_lockstep_bus_run_equals_in_process_run_sample_for_sample(bus, name):
+@pytest.mark.parametrize("name", ["pi-sine", "comp1-sine", "ff-sine"])
+def test_lockstep_bus_run_equals_the_in_process_run_sample_for_sample(bus, name):
     scenario = get_scenario(name)
     duration = 0.4
     result = run_on_bus(scenario, bus=bus, mode="lockstep", duration_s=duration, announce=lambda _: None)
-    sim = _quantised_sim(scenario, duration)
+    local = run_scenario(scenario, duration_s=duration)
+    n = round(duration / local.trace.dt)
     bus_trace = result.trace
-    assert len(bus_trace.t) == len(sim.t) == round(duration / sim.dt)
-    # The commands the plant applied, bit for bit ...
-    np.testing.assert_array_equal(bus_trace.u_v, sim.u_v)
-    # ... and so what the transducers reported: the sim's plant samples through the DBC's scaling.
-    bench = load_bench(scenario.bench_file)
-    codec = BenchCodec()
-    received = [codec.quantise_sensors(_sensors_at(sim, k, bench), saturate=True) for k in range(len(sim.t))]
-    for name in ("p_a", "p_b", "p_s", "x_p", "v_p", "x_v", "f_cell"):
-        np.testing.assert_array_equal(getattr(bus_trace, name), [getattr(s, name) for s in received], err_msg=name)
-    np.testing.assert_array_equal(bus_trace.f_l, [s.p_a * bench.area_a - s.p_b * bench.area_b for s in received])
+    assert len(bus_trace.t) == len(local.trace.t) == n
+    # The commands the valve driver applied, bit for bit ...
+    np.testing.assert_array_equal(bus_trace.u_v, local.trace.u_v)
+    # ... and what the transducers reported, bit for bit.
+    for field in ("p_a", "p_b", "p_s", "x_p", "v_p", "x_v", "f_cell"):
+        np.testing.assert_array_equal(getattr(bus_trace, field), local.received[field], err_msg=field)
     m = result.metrics
-    assert m["mode"] == "lockstep" and m["samples"] == len(sim.t)
+    assert m["mode"] == "lockstep" and m["samples"] == n
     assert m["deadline_misses"] == 0  # the lockstep plant waits for every answer
-    assert m["frame_errors"] == 0
-    assert 40.0 < m["bus_load_percent"] <= 60.0
+    assert m["frame_errors"] == 0 and m["first_out"] == "none" and m["driver_timeouts"] == 0
+    assert 50.0 < m["bus_load_percent"] <= 60.0
+    assert run_problems(m) == []
 
 
-def _sensors_at(trace, k, bench):
-    return SensorSample(p_a=trace.p_a[k], p_b=trace.p_b[k], p_s=trace.p_s[k], p_t=bench.p_t, x_p=trace.x_p[k],
-                        v_p=trace.v_p[k], x_v=trace.x_v[k], f_cell=trace.f_cell[k])
+def test_a_fault_on_the_bus_ends_as_it_does_in_process(bus):
+    """Lockstep is deterministic with faults too: the same first-out, at the same sample."""
+    scenario = get_scenario("ff-sine")
+    faults = ["specimen_break@0.35"]
+    result = run_on_bus(scenario, bus=bus, mode="lockstep", duration_s=0.6, faults=faults, announce=lambda _: None)
+    local = run_scenario(scenario, duration_s=0.6, faults=FaultSchedule.from_cli(faults))
+    assert result.metrics["first_out"] == local.first_out.name.lower() == "specimen_break"
+    assert result.firmware_stats["trips"][0]["sample"] == local.trips[0].sample
+    assert run_problems(result.metrics, expect_fault={"specimen_break"}) == []
+    assert run_problems(result.metrics) != []  # the same run, not expected to fault, fails
 
 
-def test_realtime_run_reports_its_timing(bus, capsys):
-    result = run_on_bus(get_scenario("ff-sine"), bus=bus, mode="realtime", duration_s=1.0,
-                        announce=lambda _: None)
+def test_realtime_run_of_ten_seconds_holds_the_loop(bus, capsys):
+    """The loop held: no fault, no watchdog closure, every figure computed, the tracking error
+    within twice the in-process figure (deadline misses and latency are make bench's)."""
+    scenario = get_scenario("ff-sine")
+    result = run_on_bus(scenario, bus=bus, mode="realtime", duration_s=10.0, announce=lambda _: None)
     m = result.metrics
+    local = compute_metrics(run_scenario(scenario, duration_s=10.0).trace, scenario)
     with capsys.disabled():
-        print(f"\n  realtime 1 s on {m['bus']}: loop {m['loop_rate_hz']} Hz, latency median "
-              f"{m['latency_ms_median']} ms, p99 {m['latency_ms_p99']} ms, deadline misses {m['deadline_misses']}, "
-              f"mean error {m['mean_abs_error_n']:.0f} N")
-    assert m["mode"] == "realtime" and m["samples"] == 1000
-    # Reported, not judged: a shared or emulated machine sets the figures (make bench records them).
-    assert 0.0 < m["loop_rate_hz"] < 1100.0
-    for key in ("latency_ms_median", "latency_ms_p99", "deadline_misses", "bus_load_percent", "frames"):
-        assert key in m
-    assert 0.0 < m["latency_ms_median"] <= m["latency_ms_p99"]
+        print(f"\n  realtime 10 s on {m['bus']}: loop {m['loop_rate_hz']} Hz, latency median {m['latency_ms_median']} "
+              f"ms, p99 {m['latency_ms_p99']} ms, deadline misses {m['deadline_misses']}, firmware p99 "
+              f"{m['firmware_timing_us']['p99_us']} us, mean error {m['mean_abs_error_n']:.0f} N "
+              f"(in process {local['mean_abs_error_n']:.0f} N)")
+    assert m["first_out"] == "none", m["trips"]
+    assert m["driver_timeouts"] == 0
+    assert "omitted" not in m
+    assert m["samples"] == 10_000
+    assert m["mean_abs_error_n"] <= 2.0 * local["mean_abs_error_n"]
+    assert m["firmware_timing_us"]["samples"] >= 9_000
+    assert run_problems(m) == []
 
 
 def _hil(*args, **kwargs):
@@ -113,62 +112,58 @@ def _hil(*args, **kwargs):
                           timeout=240, **kwargs)
 
 
-def test_hil_run_cli_writes_metrics_and_a_log_that_cantools_decodes(bus, tmp_path):
+def test_hil_run_cli_writes_metrics_and_a_log_that_cantools_decodes_and_can_player_replays(bus, tmp_path):
     log, metrics = tmp_path / "run.log", tmp_path / "run.json"
-    result = _hil("run", "comp1-sine", "--bus", bus, "--duration", "0.3", "--json", str(metrics),
+    result = _hil("run", "comp1-sine", "--bus", bus, "--duration", "1.5", "--json", str(metrics),
                   "--log", str(log))
     assert result.returncode == 0, result.stderr
     assert "bus:" in result.stdout and "latency" in result.stdout
-    m = json.loads(metrics.read_text())
-    for key in ("scenario", "controller", "rate_hz", "supply_bar", "mean_abs_error_n", "max_abs_error_n",
-                "peak_pressure_bar", "saturated_fraction", "bus", "mode", "frames", "bus_load_percent",
-                "latency_ms_median", "latency_ms_p99", "deadline_misses"):
-        assert key in m
-    assert m["scenario"] == "comp1-sine" and m["controller"] == "comp1"
-    # An independent tool decodes our log with our DBC.
+    m = json.loads(metrics.read_text())  # valid JSON: no NaN anywhere
+    local = compute_metrics(run_scenario(get_scenario("comp1-sine"), duration_s=1.5).trace, get_scenario("comp1-sine"))
+    assert m["scenario"] == "comp1-sine" and m["controller"] == "comp1" and m["first_out"] == "none"
+    # The same run as in process (sample for sample: the test above); the bus scores F_L from the
+    # transducers' quantised pressures (0.01 bar = 5 N of force), in process from the plant's.
+    assert m["mean_abs_error_n"] == pytest.approx(local["mean_abs_error_n"], abs=10.0)
     decoded = subprocess.run([sys.executable, "-m", "cantools", "decode", str(ROOT / "dbc" / "bench.dbc")],
                              stdin=log.open(), capture_output=True, text=True, timeout=120)
     assert decoded.returncode == 0, decoded.stderr
     assert "ValveCommand(" in decoded.stdout and "SensorHydraulic(" in decoded.stdout
-    assert "PressureA:" in decoded.stdout and "Unknown" not in decoded.stdout
-    # python-can's player replays it onto a bus.
+    assert "SupervisorStatus(" in decoded.stdout and "Unknown" not in decoded.stdout
     frames_in_log = sum(1 for _ in can.LogReader(str(log)))
     assert frames_in_log == m["frames"]
-    proc, url = start_fallback_server()
+    spec = parse_bus(bus if bus != "local" else f"local:replay-{os.getpid()}")
+    listener = open_bus(spec)
     try:
-        listener = can.Bus(interface="remote", channel=url)
-        player = subprocess.run([sys.executable, "-m", "can.player", "-i", "remote", "-c", url, "--ignore-timestamps",
-                                 str(log)], capture_output=True, text=True, timeout=120)
+        player = subprocess.run([sys.executable, "-m", "can.player", "-i", spec.interface, "-c", spec.channel,
+                                 "--ignore-timestamps", str(log)], capture_output=True, text=True, timeout=120)
         assert player.returncode == 0, player.stderr
         received, deadline = 0, time.monotonic() + 20
         while received < frames_in_log and time.monotonic() < deadline:
             if listener.recv(0.5) is not None:
                 received += 1
-        listener.shutdown()
-        assert received == frames_in_log
     finally:
-        proc.terminate()
-        proc.wait(10)
+        listener.shutdown()
+    assert received == frames_in_log
 
 
 def _children_of(pid: int) -> list[int]:
     out = subprocess.run(["ps", "-eo", "pid=,ppid=,args="], capture_output=True, text=True).stdout
     rows = [line.split(None, 2) for line in out.splitlines() if line.strip()]
-    return [int(p) for p, pp, args in rows if int(pp) == pid]
+    return [int(p) for p, pp, *_ in rows if int(pp) == pid]
 
 
-def _our_processes() -> list[str]:
-    out = subprocess.run(["ps", "-eo", "args="], capture_output=True, text=True).stdout
-    return [a for a in out.splitlines() if ("firmware_py --bus" in a or "plant_sim serve" in a
-                                             or "hil.fallback_bus" in a) and str(ROOT) not in a]
+def _our_processes() -> set[int]:
+    out = subprocess.run(["ps", "-eo", "pid=,args="], capture_output=True, text=True).stdout
+    rows = [line.split(None, 1) for line in out.splitlines() if line.strip()]
+    return {int(p) for p, *args in rows if args and ("firmware_py --bus" in args[0] or "plant_sim serve" in args[0])}
 
 
-def _assert_none_left(before: set[str], timeout: float = 20.0) -> None:
+def _assert_none_left(before: set[int], timeout: float = 20.0) -> None:
     """The run's processes are all gone (polled: a loaded machine reaps them when it can)."""
     deadline = time.monotonic() + timeout
-    while set(_our_processes()) - before and time.monotonic() < deadline:
+    while _our_processes() - before and time.monotonic() < deadline:
         time.sleep(0.2)
-    assert set(_our_processes()) <= before
+    assert _our_processes() <= before
 
 
 def _wait_for_children(proc, names, timeout=60.0):
@@ -183,14 +178,17 @@ def _wait_for_children(proc, names, timeout=60.0):
     raise AssertionError(f"the runner did not start {names}")
 
 
+def _runner(*args):
+    return subprocess.Popen([sys.executable, "-m", "hil", "run", *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
 def test_a_dead_child_ends_the_run_non_zero_naming_it_and_leaves_nothing_behind():
-    before = set(_our_processes())
-    proc = subprocess.Popen([sys.executable, "-m", "hil", "run", "ff-sine", "--duration", "60"], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    before = _our_processes()
+    proc = _runner("ff-sine", "--duration", "60")
     try:
         kids = _wait_for_children(proc, ["plant_sim serve", "firmware_py"])
-        firmware = next(pid for pid, c in kids.items() if "firmware_py" in c)
-        os.kill(firmware, signal.SIGKILL)
+        os.kill(next(pid for pid, c in kids.items() if "firmware_py" in c), signal.SIGKILL)
         _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
@@ -201,9 +199,8 @@ def test_a_dead_child_ends_the_run_non_zero_naming_it_and_leaves_nothing_behind(
 
 
 def test_an_interrupted_run_stops_every_process():
-    before = set(_our_processes())
-    proc = subprocess.Popen([sys.executable, "-m", "hil", "run", "pi-sine", "--duration", "60"], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    before = _our_processes()
+    proc = _runner("pi-sine", "--duration", "60")
     try:
         _wait_for_children(proc, ["plant_sim serve"])
         proc.send_signal(signal.SIGINT)
@@ -216,10 +213,37 @@ def test_an_interrupted_run_stops_every_process():
     _assert_none_left(before)
 
 
-def test_firmware_on_sigterm_commands_valve_zero_and_reports_stopped(bus):
+def test_kill_9_of_the_runner_ends_its_children_too():
+    """The children end themselves when the runner dies without cleaning up (PR_SET_PDEATHSIG)."""
+    before = _our_processes()
+    proc = _runner("pi-sine", "--duration", "60", "--mode", "realtime")
+    try:
+        kids = _wait_for_children(proc, ["plant_sim serve", "firmware_py"])
+        proc.kill()
+        proc.wait(20)
+        deadline = time.monotonic() + 20
+        while any(Path(f"/proc/{pid}").exists() and _alive(pid) for pid in kids) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not any(_alive(pid) for pid in kids)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    _assert_none_left(before)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().split()[2]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_firmware_on_sigterm_commands_valve_zero_hydraulics_off_and_reports_stopped(bus):
     codec = BenchCodec()
-    listener = open_bus(parse_bus(bus))
-    fw = subprocess.Popen([sys.executable, "-m", "firmware_py", "--bus", bus], cwd=ROOT,
+    spec = parse_bus(bus)
+    listener = open_bus(spec)
+    fw = subprocess.Popen([sys.executable, "-m", "firmware_py", "--bus", str(spec)], cwd=ROOT,
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 60
@@ -245,17 +269,30 @@ def test_firmware_on_sigterm_commands_valve_zero_and_reports_stopped(bus):
         listener.shutdown()
     assert fw.returncode == 0
     commands = [f for f in frames if isinstance(f, ValveCommand)]
+    power = [f for f in frames if isinstance(f, HydraulicCommand)]
     statuses = [f for f in frames if isinstance(f, ControllerStatus)]
     assert commands and commands[-1].u_v == 0.0 and not commands[-1].enable
+    assert power and power[-1].level == "off"
     assert statuses and statuses[-1].state == "stopped"
 
 
-def test_hil_run_refuses_a_bad_bus_with_status_2():
-    result = _hil("run", "pi-sine", "--bus", "remote:10.1.2.3:5000")
+@pytest.mark.parametrize("args, status, words", [
+    (["run", "pi-sine", "--bus", "remote:10.1.2.3:5000"], 2, "loopback"),
+    (["run", "pi-sine", "--bus", "socketcan:can0"], 3, "can0"),
+    (["run", "no-such-scenario"], 2, "unknown scenario"),
+    (["run", "pi-sine", "--fault", "specimen_brake@1"], 2, "specimen_brake"),
+])
+def test_hil_run_refuses_bad_input_in_one_line_with_its_status(args, status, words):
+    result = _hil(*args)
+    assert result.returncode == status, result.stderr
+    assert words in result.stderr and "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_hil_run_refuses_a_broken_bench_file_in_one_line_with_status_2(tmp_path):
+    broken = tmp_path / "broken.toml"
+    broken.write_text((ROOT / "benches" / "aau_back_to_back.toml").read_text().replace(
+        "moving_mass_kg = 730.0", "moving_mass_kg = -730.0"))
+    result = _hil("run", "pi-sine", "--bench", str(broken))
     assert result.returncode == 2
-    assert "loopback" in result.stderr
-
-
-def test_hil_run_refuses_an_unknown_scenario_with_status_2():
-    result = _hil("run", "no-such-scenario")
-    assert result.returncode == 2 and "unknown scenario" in result.stderr
+    assert "mechanics.moving_mass_kg" in result.stderr and "Traceback" not in result.stderr

@@ -1,0 +1,352 @@
+"""The firmware's frame handler: CAN messages in, CAN messages out, the time passed in.
+
+:class:`FirmwareFrames` is everything the firmware does with frames, without a bus or a clock of
+its own (the node in ``node.py`` adds those; the in-process runs and the fuzzer drive it
+directly). Every frame is decoded and encoded by the DBC's codec. Sensor frames are tied to a
+sample by their index before their alive counter is checked, so a stale frame (an index outside
+[expected, expected + 8], or a second frame for a filled slot) is dropped without moving the
+counter state or the partial sample of the good ones. A complete sample runs one supervisor
+step and is answered by ValveCommand(sample_index=k); a repeat of the last sample (a lockstep
+plant re-publishing it) gets the same answer without a second step.
+
+Timeouts (realtime): no valid sensor sample for 3 periods while the loop is closed, no
+BenchCommand for 0.5 s; lockstep: 3 missing sample indices, or a peer silent for 5 s. The fault
+code says what happened in the silent interval: nothing arrived (timeout), frames failed their
+CRC or counter (e2e), frames were stale or conflicting (sample_sequence); a reading outside its
+DBC range with a valid CRC is sensor_range at once.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import can
+
+from dbc import (
+    BenchCodec,
+    BenchCommand,
+    BenchReference,
+    ControllerStatus,
+    E2ECounterError,
+    E2ECrcError,
+    EncodeError,
+    FrameError,
+    SampleAssembler,
+    SampleMismatchError,
+    SignalRangeError,
+    TransducerSample,
+    ValveCommand,
+)
+from dbc.frames import (
+    SAMPLE_INDEX_LOW_MODULO,
+    SAMPLE_INDEX_MODULO,
+    SENSOR_FRAME_TYPES,
+    HydraulicCommand,
+    LoopTiming,
+    SupervisorStatus,
+)
+from dbc.sample_assembly import index_low
+from dbc.vocabulary import BenchState, FaultCode, PowerLevel, name_of
+from firmware_py.bench_states import Event
+from firmware_py.controller_config import ControllerConfig
+from firmware_py.detectors import mask
+from firmware_py.force_loop import SensorSample
+from firmware_py.loop_timing import LoopTimingHistogram
+from firmware_py.supervisor import Supervisor
+
+SENSOR_TIMEOUT_PERIODS = 3  # no valid sample for 3 periods -> fault
+MAX_AHEAD = 8  # a sensor frame may run this many samples ahead of the expected one (lost samples)
+STATUS_EVERY_SAMPLES = 10  # ControllerStatus + SupervisorStatus at 100 Hz with a 1 kHz loop
+SLOW_EVERY_SAMPLES = 100  # LoopTiming + HydraulicCommand at 10 Hz
+FRAME_BUCKETS = ("accepted", "ignored", "crc_errors", "range_errors", "counter_errors", "unknown_frames",
+                 "stale_frames", "conflicts")  # one per received frame
+IDLE_STATUS_S = 0.1  # at least this often, also without samples
+LOCKSTEP_PEER_TIMEOUT_S = 5.0  # lockstep: only a dead peer is a timeout
+BENCH_PC_TIMEOUT_S = 0.5  # five BenchCommand periods
+LOG_FIRST_ERRORS, LOG_EVERY_ERRORS = 20, 1000
+
+
+def sensors_of(sample: TransducerSample) -> SensorSample:
+    """The control step's input from the three sensor frames' sample (both SI)."""
+    return SensorSample(p_a=sample.p_a, p_b=sample.p_b, p_s=sample.p_s, p_t=sample.p_t, x_p=sample.x_p,
+                        v_p=sample.v_p, x_v=sample.x_v, f_cell=sample.f_cell)
+
+
+def _clip(x: float, limit: float) -> float:
+    """Status values only: keep a wild number inside the DBC range (a NaN shows as 0)."""
+    if x != x:
+        return 0.0
+    return max(-limit, min(limit, x))
+
+
+class FirmwareFrames:
+    """See the module docstring. ``mode``: 'realtime' or 'lockstep' (timeouts)."""
+
+    def __init__(self, config: ControllerConfig, *, mode: str = "realtime", fixed_point: bool = False,
+                 codec: BenchCodec | None = None, log=sys.stderr, now: float = 0.0):
+        if mode not in ("realtime", "lockstep"):
+            raise ValueError(f"mode must be 'realtime' or 'lockstep', got {mode!r}")
+        self.codec = BenchCodec() if codec is None else codec
+        self.mode, self.dt, self.log = mode, config.dt, log
+        self.sup = Supervisor(config, self.codec.sensor_rails(), fixed_point=fixed_point, now=now, log=log)
+        realtime = mode == "realtime"
+        self.sensor_timeout_s = SENSOR_TIMEOUT_PERIODS * config.dt if realtime else LOCKSTEP_PEER_TIMEOUT_S
+        self.bench_pc_timeout_s = BENCH_PC_TIMEOUT_S if realtime else LOCKSTEP_PEER_TIMEOUT_S
+        self.timing = LoopTimingHistogram(config.safety.loop_health.deadline_fraction * config.dt)
+        self.assembler = SampleAssembler()
+        self.last_index: int | None = None  # unwrapped index of the last answered sample
+        self.last_command = ValveCommand(u_v=0.0, enable=False, sample_index=0)
+        self.samples = 0
+        self.sample_started_at: float | None = None  # the first frame's bus timestamp [s]
+        # Every received frame lands in exactly one of the FRAME_BUCKETS (they add up to frames_in);
+        # frame_errors is the sum of the rejections; the rest count samples.
+        self.stats = dict(frames_in=0, accepted=0, ignored=0, crc_errors=0, range_errors=0, counter_errors=0,
+                          unknown_frames=0, stale_frames=0, conflicts=0, frame_errors=0,
+                          incomplete_samples=0, stale_samples=0, repeats=0, bench_errors=0)
+        self._bad_sensor = {"e2e": 0, "sequence": 0}  # since the last good sample
+        self._bad_bench = 0  # BenchCommand frames failing their checks since the last good one
+        self._last_sample_time = now
+        self._last_bench_time = now
+        self._last_status_time = -1e9
+        self._power_sent: PowerLevel | None = None
+        self._state_sent: BenchState | None = None
+        self._first_out_sent = FaultCode.NONE
+        self._refused_sent = None
+        hydraulic, motion, force = (self.codec.frame_id(t) for t in SENSOR_FRAME_TYPES)
+        self._frame_sensors = {hydraulic: mask("p_a", "p_b", "p_s"), motion: mask("x_p", "v_p", "x_v"),
+                               force: mask("f_cell", "p_t")}
+        self._sensor_ids = set(self._frame_sensors)
+        self._bench_id = self.codec.frame_id(BenchCommand)
+
+    @property
+    def state(self) -> BenchState:
+        return self.sup.state
+
+    # -- frames in ---------------------------------------------------------------------------------
+    def on_message(self, msg: can.Message, now: float) -> list[can.Message]:
+        """One received frame -> the frames to send in answer (often none)."""
+        self.stats["frames_in"] += 1
+        try:
+            frame = self.codec.decode(msg, check_counter=False)
+        except SignalRangeError as exc:
+            return self._rejected(msg, exc, "range_errors", now)
+        except E2ECrcError as exc:
+            return self._rejected(msg, exc, "crc_errors", now)
+        except FrameError as exc:
+            return self._rejected(msg, exc, "unknown_frames", now)
+        if isinstance(frame, SENSOR_FRAME_TYPES):
+            return self._on_sensor_frame(msg, frame, now)
+        if isinstance(frame, (BenchCommand, BenchReference)):
+            try:
+                self.codec.check_counter(msg)
+            except E2ECounterError as exc:
+                return self._rejected(msg, exc, "counter_errors", now)
+            self.stats["accepted"] += 1
+            if isinstance(frame, BenchCommand):
+                self._last_bench_time, self._bad_bench = now, 0
+                self.sup.on_bench_command(frame, now)
+                return self._status_if_changed()
+            self.sup.on_bench_reference(frame)
+            return []
+        self.stats["ignored"] += 1  # our own kinds of frames from elsewhere: not ours to act on
+        return []
+
+    def _rejected(self, msg: can.Message, exc: FrameError, counter: str, now: float) -> list[can.Message]:
+        self.stats["frame_errors"] += 1
+        self.stats[counter] += 1
+        n = self.stats["frame_errors"]
+        if n <= LOG_FIRST_ERRORS or n % LOG_EVERY_ERRORS == 0:
+            print(f"firmware: dropped a frame ({n} so far): {exc}", file=self.log)
+        if msg.arbitration_id in self._sensor_ids:
+            if isinstance(exc, SignalRangeError):
+                self.sup.invalid |= self._frame_sensors[msg.arbitration_id]
+                if self.sup.machine.loop_closed:
+                    self.sup.fault(FaultCode.SENSOR_RANGE, str(exc), now)
+                    return self._safe_now()
+            else:
+                self._bad_sensor["e2e"] += 1
+        elif msg.arbitration_id == self._bench_id:
+            self._bad_bench += 1
+            self.stats["bench_errors"] += 1
+        return []
+
+    def _on_sensor_frame(self, msg: can.Message, frame, now: float) -> list[can.Message]:
+        low = index_low(frame)
+        if self.last_index is not None:
+            repeat = low == self.last_index % SAMPLE_INDEX_LOW_MODULO
+            ahead = (low - self.last_index - 1) % SAMPLE_INDEX_LOW_MODULO
+            if not repeat and ahead > MAX_AHEAD:
+                self.stats["stale_frames"] += 1
+                self.stats["frame_errors"] += 1
+                self._bad_sensor["sequence"] += 1
+                return []
+        if self.assembler.conflicts_with(frame):
+            self.stats["conflicts"] += 1
+            self.stats["frame_errors"] += 1
+            self._bad_sensor["sequence"] += 1
+            self.assembler.add(frame)  # marks the sample: it will be refused
+            return []
+        try:
+            self.codec.check_counter(msg)
+        except E2ECounterError as exc:
+            return self._rejected(msg, exc, "counter_errors", now)
+        self.stats["accepted"] += 1
+        if self.assembler.empty:
+            self.sample_started_at = msg.timestamp
+        try:
+            sample = self.assembler.add(frame)
+        except SampleMismatchError as exc:
+            self.stats["incomplete_samples"] += 1
+            if exc.kind == "conflict":
+                self._bad_sensor["sequence"] += 1
+            self.sample_started_at = None
+            if self.stats["incomplete_samples"] <= LOG_FIRST_ERRORS:
+                print(f"firmware: dropped a sample: {exc}", file=self.log)
+            return []
+        if sample is None:
+            return []
+        return self._on_sample(sample, now)
+
+    def _on_sample(self, sample: TransducerSample, now: float) -> list[can.Message]:
+        index = self._unwrap(sample.sample_index)
+        if self.last_index is not None and index == self.last_index:
+            self.stats["repeats"] += 1
+            self.sample_started_at = None
+            return [self._encode(self.last_command)]  # a repeat: same answer, no second step
+        out: list[can.Message] = []
+        if self.last_index is not None:
+            gap = index - self.last_index - 1
+            if gap < 0:
+                self.stats["stale_samples"] += 1
+                self._bad_sensor["sequence"] += 1
+                self.sample_started_at = None
+                return []
+            if gap >= SENSOR_TIMEOUT_PERIODS and self.sup.machine.loop_closed:
+                self.sup.fault(self._sensor_cause(), f"{gap} sensor samples missing before sample {index}", now)
+        self.last_index = index
+        self._last_sample_time = now
+        self._bad_sensor = {"e2e": 0, "sequence": 0}
+        self.samples += 1
+        command = self.sup.on_sample(sensors_of(sample), now)
+        self.last_command = ValveCommand(u_v=command.u_v, enable=command.enable, sample_index=sample.sample_index)
+        out.append(self._encode(self.last_command))
+        out += self._power_if_changed()
+        if self.samples % STATUS_EVERY_SAMPLES == 0 or self.sup.state != self._state_sent:
+            out += self._statuses(now)
+        if self.samples % SLOW_EVERY_SAMPLES == 0:
+            out += self._slow(now)
+        return out
+
+    # -- time ----------------------------------------------------------------------------------------
+    def on_timer(self, now: float) -> list[can.Message]:
+        """Timeouts and the periodic frames when no samples come; call it every few periods."""
+        out: list[can.Message] = []
+        closed = self.sup.machine.loop_closed
+        if closed and self.last_index is not None and now - self._last_sample_time > self.sensor_timeout_s:
+            self.sup.fault(self._sensor_cause(), f"no valid sensor sample for {now - self._last_sample_time:.3f} s", now)
+            out += self._safe_now()
+        elif closed and now - self._last_bench_time > self.bench_pc_timeout_s:
+            code = FaultCode.BENCH_PC_E2E if self._bad_bench else FaultCode.BENCH_PC_TIMEOUT
+            self.sup.fault(code, f"no valid BenchCommand for {now - self._last_bench_time:.3f} s", now,
+                           action=self.sup.config.safety.bench_pc_action)
+            self._last_bench_time = now  # one trip per silence
+            out += self._statuses(now)
+        if now - self._last_status_time >= IDLE_STATUS_S:
+            out += self._statuses(now) + self._slow(now)
+        return out
+
+    def answered(self, processing_s: float, now: float) -> list[can.Message]:
+        """The node sent the answer to the last sample ``processing_s`` after its first frame
+        arrived: count it; in realtime, too many late answers in a row are a fault."""
+        self.sample_started_at = None
+        self.timing.add(processing_s)
+        limit = self.sup.config.safety.loop_health.late_in_a_row
+        if self.mode == "realtime" and self.timing.late_in_a_row >= limit and self.sup.machine.loop_closed:
+            self.sup.fault(FaultCode.LOOP_OVERRUN, f"{self.timing.late_in_a_row} answers in a row later than "
+                                                   f"{self.timing.deadline_s * 1e3:.2f} ms", now)
+            return self._safe_now()
+        return []
+
+    def shutdown(self, now: float) -> list[can.Message]:
+        """Valve to 0 (driver disabled), hydraulics off, 'stopped': the last frames to send."""
+        self.sup.machine.fire(Event.SHUTDOWN, now)
+        self.sup._set_power(PowerLevel.OFF)
+        return self._safe_now() + self._power_if_changed() + self._statuses(now)
+
+    # -- frames out ----------------------------------------------------------------------------------
+    def _sensor_cause(self) -> FaultCode:
+        if self._bad_sensor["e2e"]:
+            return FaultCode.SENSOR_E2E
+        if self._bad_sensor["sequence"]:
+            return FaultCode.SAMPLE_SEQUENCE
+        return FaultCode.SENSOR_TIMEOUT
+
+    def _safe_now(self) -> list[can.Message]:
+        """Valve 0 with the driver disabled at once (a disabling command is applied whatever its
+        index); also the answer to a repeat of the last sample."""
+        index = 0 if self.last_index is None else self.last_index % SAMPLE_INDEX_MODULO
+        self.last_command = ValveCommand(u_v=0.0, enable=False, sample_index=index)
+        return [self._encode(self.last_command)] + self._power_if_changed() + self._statuses(0.0)
+
+    def _power_if_changed(self) -> list[can.Message]:
+        if self.sup.power == self._power_sent or not self._commands_power():
+            return []
+        return [self._power_command()]
+
+    def _commands_power(self) -> bool:
+        """Not before the first valid sample: a firmware that is not ready does not command the
+        power unit (whose own watchdog keeps it off without commands)."""
+        return self.sup.state not in (BenchState.NOT_READY, BenchState.INIT) or self._power_sent is not None
+
+    def _power_command(self) -> can.Message:
+        self._power_sent = self.sup.power
+        return self._encode(HydraulicCommand(level=name_of(self.sup.power)))
+
+    def _status_if_changed(self) -> list[can.Message]:
+        changed = (self.sup.state != self._state_sent or self.sup.first_out != self._first_out_sent
+                   or self.sup.refused != self._refused_sent)
+        return self._power_if_changed() + (self._statuses(None) if changed else [])
+
+    def _statuses(self, now: float | None) -> list[can.Message]:
+        sup = self.sup
+        if now is not None:
+            self._last_status_time = max(now, self._last_status_time)
+        self._state_sent, self._first_out_sent, self._refused_sent = sup.state, sup.first_out, sup.refused
+        out = sup.last_output if sup.machine.loop_closed else None
+        cfg = sup.config
+        controller = ControllerStatus(
+            state=name_of(sup.state), law=cfg.law, switch=cfg.switch, feedback=cfg.feedback,
+            saturated=bool(out.saturated) if out is not None else False,
+            branch=int(out.branch) if out is not None else 0, fault_code=int(sup.first_out),
+            error=_clip(sup.f_ref - sup.last_force if sup.machine.loop_closed else 0.0, 300e3),
+            f_ref=_clip(sup.f_ref, 150e3))
+        request, reason = sup.refused
+        supervisor = SupervisorStatus(
+            hydraulic_state=name_of(sup.power), refusal_reason=name_of(reason), refused_request=name_of(request),
+            soft_limit_active=sup.soft_limit_active, trip_action=name_of(sup.trip_action),
+            active_detectors=sup.present & 0xFFFFFFFF, invalid_sensors=sup.invalid & 0xFF)
+        return [self._encode(controller), self._encode(supervisor)]
+
+    def _slow(self, now: float) -> list[can.Message]:
+        t = self.timing
+        timing = LoopTiming(median_us=min(4095, round(t.quantile(0.5) * 1e6)),
+                            p99_us=min(4095, round(t.quantile(0.99) * 1e6)),
+                            max_us=min(4095, round(t.max_s * 1e6)), deadline_misses=min(65535, t.late))
+        return [self._encode(timing)] + ([self._power_command()] if self._commands_power() else [])
+
+    def _encode(self, value) -> can.Message:
+        try:
+            return self.codec.encode(value)
+        except EncodeError as exc:  # refused by the DBC's strict encoding: never a wrong value
+            print(f"firmware: cannot encode {type(value).__name__}: {exc}", file=self.log)
+            if isinstance(value, ValveCommand):
+                return self.codec.encode(ValveCommand(u_v=0.0, enable=False, sample_index=value.sample_index))
+            raise
+
+    def _unwrap(self, wire_index: int) -> int:
+        if self.last_index is None:
+            return wire_index
+        delta = (wire_index - self.last_index) % SAMPLE_INDEX_MODULO
+        if delta > SAMPLE_INDEX_MODULO // 2:
+            delta -= SAMPLE_INDEX_MODULO
+        return self.last_index + delta
