@@ -97,7 +97,7 @@ class CaseResult:
     latency_goal: int
     action: str
     final_state: str
-    max_u_after: float  # largest |u_v| held after the detection
+    max_u_after: float | None  # largest |u_v| held after the detection (None: not detected)
     min_stop_distance_mm: float  # smallest distance of the piston to an end stop after the onset
     peak_pressure_bar: float  # largest chamber pressure after the onset
     invalid_commands: int
@@ -132,7 +132,7 @@ def run_case(case: Case) -> CaseResult:
     t = run.trace
     after = slice(k_f, None)
     after_det = slice(k_got, None) if k_got is not None else slice(0, 0)
-    u_after = float(np.max(np.abs(t.u_v[after_det]))) if k_got is not None else float("nan")
+    u_after = float(np.max(np.abs(t.u_v[after_det]))) if k_got is not None else None
     half = get_bench_half_stroke(scenario)
     stop_distance = float(half - np.max(np.abs(t.x_p[after]))) * 1e3
     peak = float(max(t.p_a[after].max(), t.p_b[after].max()))
@@ -156,7 +156,8 @@ def run_case(case: Case) -> CaseResult:
     return CaseResult(
         label=case.label, law=case.law, moment=case.moment, detectable_k=k_det, detectable_why=why, detected_k=k_got,
         cause=cause, latency=latency, latency_goal=goal, action=action,
-        final_state=BenchState(int(run.states[-1])).name.lower(), max_u_after=round(u_after, 6),
+        final_state=BenchState(int(run.states[-1])).name.lower(),
+        max_u_after=None if u_after is None else round(u_after, 6),
         min_stop_distance_mm=round(stop_distance, 2), peak_pressure_bar=round(peak / 1e5, 1),
         invalid_commands=invalid, passed=not problems, problems=problems)
 
@@ -186,12 +187,21 @@ def summary(results: list[CaseResult]) -> dict:
         "detectable": len(detectable),
         "detected_in_time": sum(1 for r in detectable if r.latency is not None and r.latency <= r.latency_goal),
         "not_detectable": len(results) - len(detectable),
+        "not_detectable_cases": _count(f"{r.label} ({r.moment}): {r.detectable_why}" for r in results
+                                       if r.detectable_k is None),
         "tripped_though_not_detectable": sum(1 for r in results if r.detectable_k is None and r.detected_k is not None),
         "max_latency": max(latencies) if latencies else None,
         "min_stop_distance_mm": min(r.min_stop_distance_mm for r in results) if results else None,
         "peak_pressure_bar": max(r.peak_pressure_bar for r in results) if results else None,
         "invalid_commands": sum(r.invalid_commands for r in results),
     }
+
+
+def _count(items) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    for item in items:
+        counts[item] = counts.get(item, 0) + 1
+    return counts
 
 
 def as_dicts(results: list[CaseResult]) -> list[dict]:

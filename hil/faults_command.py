@@ -57,6 +57,8 @@ def run(args: argparse.Namespace) -> int:
           f"closest approach to an end stop {s['min_stop_distance_mm']:.1f} mm; peak chamber pressure "
           f"{s['peak_pressure_bar']:.1f} bar; valve commands from invalid data: {s['invalid_commands']}; "
           f"{wall:.0f} s wall")
+    for why, n in s["not_detectable_cases"].items():
+        print(f"  not detectable, {n} laws: {why}")
     record = {"summary": s, "cases": as_dicts(results), "wall_s": round(wall, 1)}
     if args.bus is not None:
         from hil.fault_bus import run_bus_set

@@ -1,0 +1,253 @@
+"""The bench's I/O (plant_sim.bus_node.BenchIO) with a scripted bus: frames encoded here, the
+transducer hub, valve driver and power unit observed through what they apply to the plant."""
+
+from __future__ import annotations
+
+import io
+from collections import deque
+
+import can
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dbc import BenchCodec, BenchCommand, ValveCommand
+from dbc.database import load_database
+from dbc.frames import HydraulicCommand
+from firmware_py.frame_io import FirmwareFrames
+from plant_sim.bench_file import load_bench
+from plant_sim.bus_node import (
+    DRIVER_TIMEOUT_PERIODS,
+    POWER_TIMEOUT_PERIODS,
+    BenchIO,
+    LockstepPlantNode,
+    transducer_sample,
+)
+from plant_sim.faults import FaultInjector, FaultSchedule
+from plant_sim.hydraulic_power import HydraulicPowerUnit
+from plant_sim.simulator import PlantSimulator
+from test_firmware_frames import signal_handlers  # noqa: F401 - a fixture
+from test_supervisor import DT, QUIET
+
+BENCH = load_bench()
+DB = load_database()
+CONTROLLER = BenchCodec(database=DB)  # the controller's sending counters
+
+
+def bench_io(*, realtime: bool = False, power: str = "high", faults: FaultSchedule | None = None) -> BenchIO:
+    plant = PlantSimulator(BENCH, dt=DT, supply=HydraulicPowerUnit(BENCH, level=power))
+    injector = None if faults is None else FaultInjector(faults, dt=DT, seed=1)
+    return BenchIO(plant, codec=BenchCodec(database=DB), faults=injector, realtime=realtime, log=io.StringIO())
+
+
+def command(u_v: float, index: int, enable: bool = True) -> can.Message:
+    return CONTROLLER.encode(ValveCommand(u_v=u_v, enable=enable, sample_index=index % 65536))
+
+
+def power(level: str) -> can.Message:
+    return CONTROLLER.encode(HydraulicCommand(level=level))
+
+
+def q(u_v: float) -> float:
+    """u_v as the driver's 16-bit DAC receives it."""
+    return CONTROLLER.quantise_u_v(u_v)
+
+
+def period(b: BenchIO, *messages: can.Message) -> list[bool]:
+    """One period: sample k published, the frames received, the period closed."""
+    b.publish()
+    answered = [b.receive(m) for m in messages]
+    b.advance()
+    return answered
+
+
+def accounted(b: BenchIO) -> bool:
+    return b.stats.frames_in == b.frames_accounted()
+
+
+# --- the valve driver -----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("realtime", [False, True], ids=["lockstep", "realtime"])
+def test_a_command_answering_the_current_sample_is_applied(realtime):
+    b = bench_io(realtime=realtime)
+    period(b)
+    assert period(b, command(0.3, b.k)) == [True]
+    assert b.applied == (q(0.3), True)
+    assert b.plant.sample().u_v == q(0.3)  # what the plant held over the period
+    assert (b.stats.commands, b.stats.enabled_commands, b.stats.stale_commands) == (1, 1, 0)
+    assert accounted(b)
+
+
+@pytest.mark.parametrize("realtime, late_applied", [(False, False), (True, True)], ids=["lockstep", "realtime"])
+def test_the_answer_to_the_previous_sample_is_applied_late_only_in_real_time(realtime, late_applied):
+    b = bench_io(realtime=realtime)
+    period(b, command(0.2, 0))
+    answered = period(b, command(-0.4, b.k - 1))
+    assert answered == [False]
+    assert b.applied == ((q(-0.4), True) if late_applied else (q(0.2), True))
+    assert (b.stats.late_commands, b.stats.stale_commands) == ((1, 0) if late_applied else (0, 1))
+    assert accounted(b)
+
+
+@pytest.mark.parametrize("realtime", [False, True], ids=["lockstep", "realtime"])
+@pytest.mark.parametrize("age", [2, 3, 100, 65535])
+def test_an_older_command_is_stale_and_ignored(realtime, age):
+    b = bench_io(realtime=realtime)
+    for _ in range(5):
+        period(b, command(0.2, b.k))
+    assert period(b, command(0.9, b.k - age)) == [False]
+    assert b.applied == (q(0.2), True)
+    assert b.stats.stale_commands == 1 and accounted(b)
+
+
+def test_a_second_answer_to_the_same_sample_is_stale():
+    b = bench_io()
+    assert period(b, command(0.2, 0), command(0.7, 0)) == [True, False]
+    assert b.applied == (q(0.2), True) and b.stats.stale_commands == 1
+
+
+@pytest.mark.parametrize("index", [0, 3, 5, 40000], ids=["the current sample", "older", "newer", "far off"])
+def test_a_disabling_command_is_applied_whatever_its_index(index):
+    b = bench_io()
+    for _ in range(3):
+        period(b, command(0.5, b.k))
+    answered = period(b, command(0.8, index, enable=False))  # sample 3 is the current one
+    assert answered == [index == 3]
+    assert b.applied == (0.0, False)
+    assert b.plant.sample().u_v == 0.0
+    assert b.stats.disabled_commands == 1 and accounted(b)
+
+
+@pytest.mark.parametrize("realtime", [False, True], ids=["lockstep", "realtime"])
+def test_the_watchdog_closes_the_valve_after_3_periods_without_a_valid_command(realtime):
+    b = bench_io(realtime=realtime)
+    period(b, command(0.4, 0))
+    held = []
+    for _ in range(DRIVER_TIMEOUT_PERIODS + 2):
+        period(b, command(0.9, b.k - 5))  # stale: not a valid command
+        held.append(b.applied)
+    assert DRIVER_TIMEOUT_PERIODS == 3
+    assert held == [(q(0.4), True)] * 2 + [(0.0, False)] * 3
+    assert b.stats.driver_timeouts == 1
+    period(b, command(0.1, b.k))
+    assert b.applied == (q(0.1), True)
+
+
+# --- the power unit ---------------------------------------------------------------------------------
+
+def test_the_power_unit_follows_hydraulic_command():
+    b = bench_io(power="off")
+    for level in ("low", "high", "off", "high"):
+        period(b, power(level))
+        assert b.plant.supply.level == level
+    assert b.stats.power_commands == 4 and accounted(b)
+
+
+def _silent_power_periods_until_off() -> int:
+    b = bench_io(power="off")
+    period(b, power("low"))
+    for n in range(1, POWER_TIMEOUT_PERIODS + 10):
+        period(b)
+        if b.plant.supply.level != "low":
+            assert b.plant.supply.level == "off" and b.stats.power_timeouts == 1
+            return n
+    return -1
+
+
+def test_the_power_unit_goes_off_without_hydraulic_commands():
+    assert POWER_TIMEOUT_PERIODS == round(0.5 / DT)
+    assert POWER_TIMEOUT_PERIODS - 1 <= _silent_power_periods_until_off() <= POWER_TIMEOUT_PERIODS
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: plant_sim/bus_node.py BenchIO.advance counts the period in which the "
+                                       "HydraulicCommand arrived as a silent one (_power_silent += 1 after receive "
+                                       "reset it to 0): the unit goes off in the 499th period without a command, "
+                                       "not after 500 (0.5 s), unlike the valve driver's count")
+def test_the_power_unit_goes_off_after_500_periods_without_a_command_not_499():
+    assert _silent_power_periods_until_off() == POWER_TIMEOUT_PERIODS
+
+
+# --- every frame counted once -----------------------------------------------------------------------
+
+def _frame(b: BenchIO, kind: str, x: int, data: bytes) -> can.Message:
+    k = b.k
+    if kind == "current":
+        return command((x % 200 - 100) / 100, k)
+    if kind == "late":
+        return command(0.1, k - 1)
+    if kind == "stale":
+        return command(0.1, k - 2 - x)
+    if kind == "disable":
+        return command(0.3, x, enable=False)
+    if kind == "power":
+        return power(("off", "low", "high")[x % 3])
+    if kind == "sensor":  # the hub's frames, seen again on the bus
+        return CONTROLLER.encode_sensors(transducer_sample(k, b.plant.sample()), saturate=True)[x % 3]
+    if kind == "garbage":
+        return can.Message(arbitration_id=(0x100, 0x180, 0x300, x % 0x800)[x % 4], data=data, is_extended_id=False)
+    if kind == "corrupt":
+        m = command(0.2, k)
+        return can.Message(arbitration_id=m.arbitration_id, data=bytes([m.data[0] ^ 1]) + bytes(m.data[1:]),
+                           is_extended_id=False)
+    return can.Message(arbitration_id=0x100, data=data, is_remote_frame=True, is_extended_id=False)
+
+
+KINDS = ("current", "late", "stale", "disable", "power", "sensor", "garbage", "corrupt", "remote")
+
+
+@settings(max_examples=40)
+@given(realtime=st.booleans(), lossy=st.booleans(),
+       periods=st.lists(st.lists(st.tuples(st.sampled_from(KINDS), st.integers(0, 70000),
+                                           st.binary(min_size=0, max_size=8)), max_size=6), max_size=12))
+def test_every_frame_received_is_counted_exactly_once(realtime, lossy, periods):
+    faults = FaultSchedule.from_cli(["frame_loss@0.0:frame=ValveCommand,every_n=3",
+                                     "frame_loss@0.0:frame=HydraulicCommand,every_n=4"]) if lossy else None
+    b = bench_io(realtime=realtime, faults=faults)
+    for frames in periods:
+        b.publish()
+        for kind, x, data in frames:
+            b.receive(_frame(b, kind, x, data))
+            assert accounted(b)
+        b.advance()
+    assert accounted(b)
+    assert b.stats.frames_in == sum(len(f) for f in periods)
+
+
+# --- the lockstep node ---------------------------------------------------------------------------------
+
+class Wire:
+    """A bus with the firmware's frame handler on the other end, answering at once (no clock)."""
+
+    def __init__(self, b: BenchIO):
+        self.b = b
+        self.firmware = FirmwareFrames(QUIET, mode="lockstep", log=io.StringIO(), codec=BenchCodec(database=DB))
+        pc = BenchCodec(database=DB)
+        sine = BenchCommand(enable=True, law="pi", hydraulic_request="high", reference_mode="scenario", scenario_id=1)
+        self.firmware.on_message(pc.encode(sine), 0.0)  # the seed's 30 kN sine: u_v moves every sample
+        self.inbox: deque[can.Message] = deque()
+
+    def send(self, msg: can.Message) -> None:
+        self.inbox.extend(self.firmware.on_message(msg, self.b.k * DT))
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        return self.inbox.popleft() if self.inbox else None
+
+
+def test_the_lockstep_node_does_not_wait_for_a_sample_the_fault_injector_made_unanswerable(signal_handlers):  # noqa: F811
+    n, lost = 300, 150
+    b = bench_io(faults=FaultSchedule.from_cli([f"frame_loss@{lost * DT}:frame=SensorMotion,until_s={(lost + 1) * DT}"]))
+    held = []
+    advance = b.advance
+
+    def recording_advance():
+        advance()
+        held.append(b.applied)
+
+    b.advance = recording_advance
+    wire = Wire(b)
+    stats = LockstepPlantNode(wire, b, samples=n, resend_s=1.0, give_up_s=5.0, log=io.StringIO()).run()
+    assert (stats.samples, stats.unanswerable, stats.resends, stats.commands) == (n, 1, 0, n - 1)
+    assert held[lost] == held[lost - 1] and held[lost][1]  # the driver held the last command, enabled
+    assert held[lost + 1] != held[lost]  # and the next sample's answer moved it again
+    assert wire.firmware.sup.first_out == 0 and wire.firmware.state.name == "ACTIVE"
+    assert accounted(b)

@@ -1,0 +1,597 @@
+"""The firmware's frame handler through frames only: CAN messages and an explicit ``now`` in, the
+frames it sends out (decoded by a codec of our own); and the node on python-can's virtual bus.
+
+The sensor hub and the bench PC share a codec of their own here (alive counters per frame id,
+advancing per frame sent, as on the bus). The readings are a 10 kN, 2 Hz load-force sine at rest (every
+sample's feedback differs, so a command computed from other data shows).
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+import queue
+import signal
+import threading
+import time
+from dataclasses import replace
+
+import can
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dbc import BenchCodec, BenchCommand, BenchReference, ControllerStatus, SensorHydraulic, ValveCommand
+from dbc import e2e_protection as e2e
+from dbc.database import load_database
+from dbc.frames import HydraulicCommand, LoopTiming, SupervisorStatus
+from dbc.vocabulary import BenchState, FaultCode, TripAction
+from firmware_py.frame_io import FRAME_BUCKETS, FirmwareFrames
+from firmware_py.node import FirmwareNode
+from plant_sim.bus_node import transducer_sample
+from test_supervisor import BAR, DT, QUIET, SC, bit, reading
+
+S = BenchState
+DB = load_database()
+
+
+def codec() -> BenchCodec:
+    return BenchCodec(database=DB)
+
+
+def sine(k: int):
+    return reading(10e3 * math.sin(2 * math.pi * 2.0 * k * DT))
+
+
+def at_rest(k: int):
+    return reading()
+
+
+class Link:
+    """A FirmwareFrames and the nodes around it; ``sample(k)`` publishes sample k at t = k dt."""
+
+    def __init__(self, mode: str = "realtime", readings=sine, heartbeat: bool = True, config=QUIET, **command):
+        self.fw = FirmwareFrames(config, mode=mode, log=io.StringIO(), codec=codec())
+        self.hub = self.pc = self.rx = codec()  # the hub's and the bench PC's counters; decoding checks none
+        self.readings, self.heartbeat = readings, heartbeat
+        self.command = BenchCommand(**{"enable": True, "law": "pi", "hydraulic_request": "high", **command})
+
+    @property
+    def sup(self):
+        return self.fw.sup
+
+    def frames(self, k: int) -> list[can.Message]:
+        """Sample k's three frames as the hub sends them (its counters advance)."""
+        s = self.readings(k)
+        return list(self.hub.encode_sensors(transducer_sample(k, s)))
+
+    def decode(self, messages: list[can.Message]) -> list:
+        return [self.rx.decode(m, check_counter=False) for m in messages]
+
+    def deliver(self, messages, now: float) -> list:
+        out = []
+        for msg in messages:
+            out += self.fw.on_message(msg, now)
+        return self.decode(out)
+
+    def bench_pc(self, now: float, command: BenchCommand | None = None) -> list:
+        return self.deliver([self.pc.encode(command or self.command)], now)
+
+    def sample(self, k: int, frames: list[can.Message] | None = None) -> list:
+        now = k * DT
+        out = self.bench_pc(now) if self.heartbeat and k % 100 == 0 else []
+        return out + self.deliver(self.frames(k) if frames is None else frames, now)
+
+    def run(self, ks, *, timer: bool = False) -> dict[int, list[ValveCommand]]:
+        """Samples ``ks`` in turn -> the valve commands answering each."""
+        out = {}
+        for k in ks:
+            out[k] = valve(self.sample(k))
+            if timer:
+                self.fw.on_timer(k * DT + 0.5 * DT)
+        return out
+
+
+def valve(frames: list) -> list[ValveCommand]:
+    return [f for f in frames if isinstance(f, ValveCommand)]
+
+
+def of(kind, frames: list) -> list:
+    return [f for f in frames if isinstance(f, kind)]
+
+
+def safe(frames: list) -> bool:
+    """The first frame is the disabling command (u_v = 0, driver off)."""
+    first = frames[0]
+    return isinstance(first, ValveCommand) and (first.u_v, first.enable) == (0.0, False)
+
+
+def running(mode: str = "realtime", n: int = 20, **kwargs) -> Link:
+    link = Link(mode, **kwargs)
+    link.run(range(n))
+    assert link.fw.state == S.ACTIVE
+    return link
+
+
+# --- one command per sample ---------------------------------------------------------------------
+
+@pytest.mark.parametrize("start", [0, 65530], ids=["from 0", "across the 16-bit wrap"])
+def test_one_valve_command_per_complete_sample_echoing_its_index(start):
+    link = Link()
+    link.bench_pc(0.0)
+    for k in range(start, start + 12):
+        hydraulic, motion, force = link.frames(k)
+        assert valve(link.deliver([hydraulic, motion], k * DT)) == []
+        answer = valve(link.deliver([force], k * DT))
+        assert [(c.sample_index, c.enable) for c in answer] == [(k % 65536, True)]
+    assert link.fw.samples == 12
+
+
+def test_a_repeated_sample_gets_the_same_answer_without_a_second_step():
+    link, twin = running(), running()
+    first = valve(link.sample(20))
+    again = valve(link.sample(20))  # the lockstep plant re-publishes sample 20 (new counters)
+    assert again == first and link.fw.samples == 21
+    assert link.fw.stats["repeats"] == 1
+    twin.sample(20)
+    assert valve(link.sample(21)) == valve(twin.sample(21))  # the loop stepped once for sample 20
+
+
+# --- replays (issue 8) ---------------------------------------------------------------------------
+
+def test_a_hydraulic_frame_replayed_224_samples_later_changes_no_command():
+    """224 samples old: the low index is 32 ahead (stale), its alive counter 224 mod 15 = 14 behind,
+    i.e. one ahead of the genuine frame's: checked first, it would move the counter and the good
+    sample after it would be dropped."""
+    k_attack, n = 240, 260
+    attacked, twin = Link(), Link()
+    recorded = {}
+    commands = {}
+    for k in range(n):
+        frames = attacked.frames(k)
+        recorded[k] = frames[0]
+        if k == k_attack:
+            frames = [recorded[k - 224]] + frames
+        commands[k] = valve(attacked.sample(k, frames))
+    assert commands == twin.run(range(n))
+    assert attacked.fw.stats["stale_frames"] == 1 and attacked.fw.stats["counter_errors"] == 0
+
+
+@pytest.mark.parametrize("age, bucket, count", [(256 * 12, "counter_errors", 2), (256 * 15, "conflicts", 1)],
+                         ids=["256*12 samples old", "256*15 samples old (same counter)"])
+def test_a_replay_with_a_matching_index_refuses_the_sample_instead_of_mixing_data(age, bucket, count):
+    """A replay whose low index matches sample k's, slipped in before the genuine frame: the sample
+    must be refused; everything else equals a run in which sample k was simply lost.
+
+    256*12 samples old its alive counter is 3072 mod 15 = 12 behind (4 ahead of the last one): the
+    counter check refuses it and resynchronises on it, so the genuine frame fails too (2 counter
+    errors). 256*15 samples old the counter matches: the replay fills the slot and the genuine
+    frame conflicts with it."""
+    k_attack = age + 30
+    attacked, lost = Link(), Link()
+    for link in (attacked, lost):  # the hub ran long before these firmwares started listening
+        old = [link.frames(k) for k in range(k_attack - 40)]
+    replay = old[k_attack - age][0]
+    got, expected = {}, {}
+    for k in range(k_attack - 40, k_attack + 20):
+        frames_a, frames_l = attacked.frames(k), lost.frames(k)
+        got[k] = valve(attacked.sample(k, [replay] + frames_a if k == k_attack else frames_a))
+        expected[k] = valve(lost.sample(k, [] if k == k_attack else frames_l))
+    assert got[k_attack] == [] and got[k_attack + 1] != []
+    assert got == expected
+    assert attacked.fw.stats[bucket] == count
+
+
+# --- timeouts and what the fault code says -------------------------------------------------------------
+
+def test_no_valid_sample_for_3_periods_is_a_sensor_timeout_and_2_9_are_not():
+    link = running()
+    last = 19 * DT
+    assert valve(link.decode(link.fw.on_timer(last + 2.9 * DT))) == []
+    assert (link.fw.state, link.sup.first_out) == (S.ACTIVE, FaultCode.NONE)
+    out = link.decode(link.fw.on_timer(last + 3.1 * DT))
+    assert safe(out)
+    assert (link.fw.state, link.sup.first_out) == (S.FAULT_DISABLED, FaultCode.SENSOR_TIMEOUT)
+
+
+def _flipped(msg: can.Message, bit_index: int = 30) -> can.Message:
+    data = bytearray(msg.data)
+    data[bit_index // 8] ^= 1 << (bit_index % 8)
+    return can.Message(arbitration_id=msg.arbitration_id, data=bytes(data), is_extended_id=False)
+
+
+def _crc_failures(link: Link) -> None:
+    for k in (20, 21):
+        link.deliver([_flipped(m) for m in link.frames(k)], k * DT)
+
+
+def _stale(link: Link) -> None:
+    for k in (5, 6):  # an old sample replayed: 15 behind
+        link.deliver(link.frames(k), 20 * DT)
+
+
+def _conflicting(link: Link) -> None:
+    hydraulic, motion, force = link.frames(20)
+    link.deliver([hydraulic, hydraulic, motion, force], 20 * DT)
+
+
+def _counter_jump(link: Link) -> None:
+    for _ in range(4):
+        link.frames(20)  # lost on the way: the next frames' alive counters jump by 5
+    link.deliver(link.frames(20), 20 * DT)
+
+
+@pytest.mark.parametrize("silence, code", [(None, FaultCode.SENSOR_TIMEOUT), (_crc_failures, FaultCode.SENSOR_E2E),
+                                           (_counter_jump, FaultCode.SENSOR_E2E),
+                                           (_stale, FaultCode.SAMPLE_SEQUENCE),
+                                           (_conflicting, FaultCode.SAMPLE_SEQUENCE)],
+                         ids=["nothing", "CRC failures", "counter jump", "stale frames", "conflicting frames"])
+def test_the_sensor_timeout_says_what_happened_in_the_silence(silence, code):
+    link = running()
+    if silence is not None:
+        silence(link)
+    assert link.fw.state == S.ACTIVE
+    out = link.decode(link.fw.on_timer(19 * DT + 3.1 * DT))
+    assert safe(out) and link.sup.first_out == code
+
+
+def _beyond_range(msg: can.Message, signal_name: str, raw: int) -> can.Message:
+    """``msg`` with one signal's raw value replaced, its CRC recomputed (the E2E check passes)."""
+    message = DB.get_message_by_frame_id(msg.arbitration_id)
+    values = message.decode(bytes(msg.data), decode_choices=False, scaling=False)
+    values[signal_name] = raw
+    payload = bytes([0]) + message.encode(values, scaling=False, strict=False)[1:]
+    return can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False,
+                       data=e2e.protect(payload, int(message.dbc.attributes["E2EDataID"].value)))
+
+
+def test_a_reading_beyond_its_dbc_range_with_a_valid_crc_is_sensor_range_at_once():
+    link = running()
+    hydraulic = _beyond_range(link.frames(20)[0], "PressureA", 0xFFFF)
+    message = DB.get_message_by_name("SensorHydraulic")
+    assert message.decode(bytes(hydraulic.data))["PressureA"] == pytest.approx(650.35)
+    assert e2e.crc_is_valid(bytes(hydraulic.data), link.hub.data_id(SensorHydraulic))
+    out = link.deliver([hydraulic], 20 * DT)  # the frame alone, before the rest of its sample
+    assert safe(out)
+    assert (link.fw.state, link.sup.first_out) == (S.FAULT_DISABLED, FaultCode.SENSOR_RANGE)
+    assert link.fw.stats["range_errors"] == 1
+
+
+def _silent_bench_pc(corrupt: bool) -> tuple[Link, int]:
+    """The loop runs on (the timer every period), the bench PC's last valid frame at t = 0;
+    ``corrupt``: it keeps sending every 100 ms, every frame failing its CRC."""
+    link = Link(heartbeat=False)
+    link.bench_pc(0.0)
+    link.run([0])
+    limit = round(0.5 / DT)
+    for k in range(1, limit + 20):
+        if corrupt and k % 100 == 0:
+            link.deliver([_flipped(link.pc.encode(link.command), 20)], k * DT)
+        link.run([k], timer=True)
+        if link.fw.state != S.ACTIVE:
+            return link, k
+    return link, -1
+
+
+@pytest.mark.parametrize("corrupt, code", [(False, FaultCode.BENCH_PC_TIMEOUT), (True, FaultCode.BENCH_PC_E2E)],
+                         ids=["silent", "frames failing their checks"])
+def test_a_silent_bench_pc_trips_after_half_a_second_with_its_configured_action(corrupt, code):
+    link, k = _silent_bench_pc(corrupt)
+    assert 0.5 < (k + 0.5) * DT <= 0.5 + 1.5 * DT  # the timer of the first period past 0.5 s
+    assert (link.sup.first_out, link.sup.trip_action) == (code, SC.bench_pc_action)
+    assert link.fw.state == S.FAULT_REACTION  # stop: the taper runs, the loop stays closed
+
+
+# --- lockstep ----------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("gap", [1, 2])
+def test_lockstep_index_gaps_of_one_and_two_keep_running(gap):
+    link = running("lockstep")
+    for _ in range(gap):
+        link.frames(20)  # published, lost on the way
+    commands = link.run(range(20 + gap, 40))
+    assert all(c and c[0].enable for c in commands.values())
+    assert (link.fw.state, link.sup.first_out) == (S.ACTIVE, FaultCode.NONE)
+
+
+def test_lockstep_three_missing_indices_fault():
+    link = running("lockstep")
+    out = link.sample(23)  # samples 20, 21, 22 never published
+    assert safe(valve(out))
+    assert (link.fw.state, link.sup.first_out) == (S.FAULT_DISABLED, FaultCode.SENSOR_TIMEOUT)
+
+
+def test_lockstep_three_samples_lost_on_the_way_fault_at_the_next_sample():
+    """Three frames of each kind lost is one more than the alive counter tolerates: the sample after
+    the gap is refused (counter), the next one finds four missing and faults (sensor_e2e)."""
+    link = running("lockstep")
+    for k in (20, 21, 22):
+        link.frames(k)
+    assert valve(link.sample(23)) == []
+    assert safe(valve(link.sample(24)))
+    assert link.sup.first_out == FaultCode.SENSOR_E2E
+
+
+def test_lockstep_the_timer_does_not_time_out_a_slow_peer():
+    link = running("lockstep")
+    link.fw.on_timer(19 * DT + 4.0)
+    assert link.fw.state == S.ACTIVE
+    link.fw.on_timer(19 * DT + 5.1)
+    assert link.sup.first_out == FaultCode.SENSOR_TIMEOUT
+
+
+# --- status frames -------------------------------------------------------------------------------------
+
+def test_statuses_every_10_samples_and_at_once_on_a_state_change():
+    link = Link(readings=at_rest, heartbeat=False)
+    link.bench_pc(0.0)
+    sent = {k: link.sample(k) for k in range(100)}
+    with_status = [k for k, out in sent.items() if of(ControllerStatus, out)]
+    assert with_status == [0] + list(range(9, 100, 10))  # sample 0: INIT -> ACTIVE
+    assert all(len(of(SupervisorStatus, sent[k])) == 1 for k in with_status)
+    status = of(ControllerStatus, sent[99])[0]
+    assert (status.state, status.law, status.feedback, status.fault_code) == ("active", "pi", "pressure", 0)
+    out = link.sample(100, _frames_with(link, 100, x_p=SC.position.upper + 1e-3))  # a trip: at once
+    status, sup = of(ControllerStatus, out)[0], of(SupervisorStatus, out)[0]
+    assert (status.state, status.fault_code) == ("fault_disabled", FaultCode.POSITION_UPPER)
+    assert (sup.trip_action, sup.hydraulic_state) == ("interlock", "off")
+    assert sup.active_detectors & 1 << (FaultCode.POSITION_UPPER - 32)
+
+
+def _frames_with(link: Link, k: int, **changes) -> list[can.Message]:
+    s = replace(reading(), **changes)
+    return list(link.hub.encode_sensors(transducer_sample(k, s)))
+
+
+def test_supervisor_status_carries_the_present_detectors_and_the_invalid_readings():
+    """p_A at 0.3 bar (cavitation: indicate) and F_cell at its rail (not needed by the PI on pressures)."""
+    link = Link(readings=lambda k: reading(p_a=0.6 * SC.p_a.lower, p_b=30 * BAR, f_cell=150e3 if k else None))
+    out = [link.sample(k) for k in range(10)][-1]
+    sup = of(SupervisorStatus, out)[0]
+    assert sup.active_detectors == bit(FaultCode.P_A_LOWER) == 1 << (FaultCode.P_A_LOWER - 32)
+    assert sup.invalid_sensors == 1 << 7
+    assert (sup.trip_action, sup.refused_request, sup.hydraulic_state) == ("none", "none", "high")
+    assert of(ControllerStatus, out)[0].state == "active"
+
+
+def test_a_refusal_is_reported_in_the_next_status():
+    link = Link(readings=at_rest, enable=False)
+    link.run(range(5))
+    link.command = BenchCommand(enable=True, law="pi")  # no hydraulic power
+    link.bench_pc(5 * DT)
+    statuses = [of(SupervisorStatus, link.sample(k)) for k in range(5, 10)]
+    assert statuses[:-1] == [[]] * 4
+    assert [(s.refused_request, s.refusal_reason) for s in statuses[-1]] == [("enable", "hydraulics_off")]
+    assert link.fw.state == S.DISABLED
+
+
+def test_loop_timing_every_100_samples_from_the_answers():
+    link = Link(readings=at_rest)
+    rng = np.random.default_rng(7)
+    times = rng.uniform(50e-6, 800e-6, 300)
+    times[[30, 31, 150]] = [0.95e-3, 1.2e-3, 2.5e-3]  # late, but never 10 in a row
+    timing = {}
+    for k in range(300):
+        out = link.sample(k)
+        if of(LoopTiming, out):
+            timing[k] = of(LoopTiming, out)[0]
+        link.fw.answered(times[k], k * DT)
+    assert list(timing) == [99, 199, 299]
+    for k, t in timing.items():
+        seen = times[:k]  # answered() follows the sample: the frame of sample k has k answers
+        assert abs(t.median_us - np.quantile(seen, 0.5, method="inverted_cdf") * 1e6) <= 1.0
+        assert abs(t.p99_us - np.quantile(seen, 0.99, method="inverted_cdf") * 1e6) <= 1.0
+        assert t.max_us == round(seen.max() * 1e6)
+        assert t.deadline_misses == int(np.sum(seen > SC.loop_health.deadline_fraction * DT))
+    assert link.fw.state == S.ACTIVE
+
+
+def test_hydraulic_command_not_before_the_first_valid_sample_then_on_change_and_every_100():
+    link = Link(readings=at_rest)
+    early = link.bench_pc(0.0) + link.decode(link.fw.on_timer(0.0)) + link.deliver(
+        _frames_with(link, 0, p_a=-5 * BAR), 0.0)  # the idle statuses; p_A at its rail: still INIT
+    assert of(ControllerStatus, early)[-1].state == "init"
+    assert link.fw.state == S.INIT and of(HydraulicCommand, early) == []
+    sent = {k: of(HydraulicCommand, link.sample(k)) for k in range(1, 250)}
+    with_command = {k: [c.level for c in v] for k, v in sent.items() if v}
+    assert with_command == {1: ["high"], 99: ["high"], 199: ["high"]}
+    link.command = BenchCommand(enable=True, law="pi", hydraulic_request="off")
+    link.bench_pc(250 * DT)
+    assert [c.level for c in of(HydraulicCommand, link.sample(250))] == ["off"]
+
+
+def test_shutdown_ends_with_the_safe_frames():
+    link = running()
+    out = link.decode(link.fw.shutdown(20 * DT))
+    assert safe(out)
+    assert [c.level for c in of(HydraulicCommand, out)] == ["off"]
+    assert of(ControllerStatus, out)[-1].state == "stopped"
+    assert isinstance(out[-1], SupervisorStatus) and out[-1].hydraulic_state == "off"
+
+
+# --- the frame buckets -----------------------------------------------------------------------------------
+
+FRAME_KINDS = ("sample", "bit_flip", "random", "short", "stale", "duplicate", "bench_pc", "bench_reference",
+               "bench_pc_corrupt", "beyond_range", "ours", "odd_kind")
+
+
+def _fuzz_frames(link: Link, kind: str, k: int, data: bytes, ident: int) -> list[can.Message]:
+    if kind == "sample":
+        return link.frames(k)
+    if kind == "bit_flip":
+        return [_flipped(m, data[0] % 64) for m in link.frames(k)]
+    if kind == "random":
+        return [can.Message(arbitration_id=ident, data=data, is_extended_id=False)]
+    if kind == "short":
+        return [can.Message(arbitration_id=link.frames(k)[1].arbitration_id, data=data[:5], is_extended_id=False)]
+    if kind == "stale":
+        return link.frames(k - 40)
+    if kind == "duplicate":
+        m = link.frames(k)[0]
+        return [m, m]
+    if kind == "bench_pc":
+        return [link.pc.encode(link.command)]
+    if kind == "bench_reference":
+        return [link.pc.encode(BenchReference(amplitude=1e3, frequency=1.0))]
+    if kind == "bench_pc_corrupt":
+        return [_flipped(link.pc.encode(link.command), 17)]
+    if kind == "beyond_range":
+        return [_beyond_range(link.frames(k)[0], "PressureB", 0xFFFF)]
+    if kind == "ours":
+        return [link.rx.encode(ValveCommand(u_v=0.5, sample_index=k))]
+    return [can.Message(arbitration_id=link.frames(k)[2].arbitration_id, data=data, is_extended_id=True)]
+
+
+@settings(max_examples=30)
+@given(st.lists(st.tuples(st.sampled_from(FRAME_KINDS), st.binary(min_size=8, max_size=8),
+                          st.integers(0, 0x7FF)), max_size=25))
+def test_every_frame_lands_in_exactly_one_bucket(operations):
+    link = running(n=5)
+    for i, (kind, data, ident) in enumerate(operations):
+        link.deliver(_fuzz_frames(link, kind, 50 + i, data, ident), (50 + i) * DT)
+        stats = link.fw.stats
+        assert sum(stats[b] for b in FRAME_BUCKETS) == stats["frames_in"]
+
+
+# --- loop health -----------------------------------------------------------------------------------------
+
+def _answers(link: Link, late: list[bool], start: int = 20) -> list:
+    deadline = SC.loop_health.deadline_fraction * DT
+    out = []
+    for i, is_late in enumerate(late):
+        link.sample(start + i)
+        out = link.decode(link.fw.answered((1.05 if is_late else 0.95) * deadline, (start + i) * DT))
+    return out
+
+
+def test_realtime_too_many_late_answers_in_a_row_latch_loop_overrun():
+    n = SC.loop_health.late_in_a_row
+    link = running()
+    _answers(link, [True] * (n - 1) + [False] + [True] * (n - 1))
+    assert link.fw.state == S.ACTIVE
+    out = _answers(link, [True], start=40)
+    assert safe(out)
+    assert (link.fw.state, link.sup.first_out) == (S.FAULT_DISABLED, FaultCode.LOOP_OVERRUN)
+
+
+def test_lockstep_late_answers_are_counted_not_a_fault():
+    link = running("lockstep")
+    _answers(link, [True] * (5 * SC.loop_health.late_in_a_row))
+    assert link.fw.state == S.ACTIVE and link.fw.timing.late == 5 * SC.loop_health.late_in_a_row
+
+
+# --- the node on a virtual bus ---------------------------------------------------------------------------
+
+@pytest.fixture
+def signal_handlers():
+    """FirmwareNode.run installs SIGTERM/SIGINT handlers: put pytest's back afterwards."""
+    saved = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    yield
+    for s, handler in saved.items():
+        signal.signal(s, handler)
+
+
+class Peer(threading.Thread):
+    """The bench around a node, on the same virtual channel: sends, and collects what the node sends."""
+
+    def __init__(self, channel: str, script):
+        super().__init__(daemon=True)
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.script, self.received, self.error = script, queue.Queue(), None
+        self.codec = BenchCodec()
+
+    def wait_for(self, predicate, timeout: float = 10.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            msg = self.bus.recv(timeout=0.05)
+            if msg is not None:
+                frame = self.codec.decode(msg, check_counter=False)
+                self.received.put(frame)
+                if predicate(frame):
+                    return frame
+        raise TimeoutError("the node did not send the expected frame")
+
+    def run(self):
+        try:
+            self.script(self)
+        except Exception as exc:  # noqa: BLE001 - reported by the test
+            self.error = exc
+
+    def frames(self) -> list:
+        out = []
+        while not self.received.empty():
+            out.append(self.received.get())
+        return out
+
+
+def _run_node(channel: str, script, patch=None) -> tuple[int, list, FirmwareNode]:
+    bus = can.Bus(interface="virtual", channel=channel)
+    node = FirmwareNode(bus, QUIET, mode="lockstep", log=io.StringIO())
+    if patch is not None:
+        patch(node)
+    peer = Peer(channel, lambda p: script(p, node))
+    peer.start()
+    try:
+        status = node.run()
+        peer.join(10.0)
+        peer.wait_for(lambda f: isinstance(f, ControllerStatus) and f.state == "stopped", timeout=5.0)
+    finally:
+        bus.shutdown()
+    assert peer.error is None, peer.error
+    return status, peer.frames(), node
+
+
+def _loop_closed_then(stop):
+    def script(peer: Peer, node: FirmwareNode):
+        peer.wait_for(lambda f: isinstance(f, ControllerStatus))  # the node is up (handlers installed)
+        peer.bus.send(peer.codec.encode(BenchCommand(enable=True, law="pi", hydraulic_request="high")))
+        for m in peer.codec.encode_sensors(transducer_sample(0, reading())):
+            peer.bus.send(m)
+        peer.wait_for(lambda f: isinstance(f, ValveCommand) and f.enable)
+        stop(node)
+    return script
+
+
+def _tail_is_safe(frames: list) -> None:
+    """The last frames: a disabling ValveCommand, HydraulicCommand off, ControllerStatus stopped."""
+    valves = of(ValveCommand, frames)
+    assert (valves[-1].u_v, valves[-1].enable) == (0.0, False)
+    assert of(HydraulicCommand, frames)[-1].level == "off"
+    assert of(ControllerStatus, frames)[-1].state == "stopped"
+
+
+@pytest.mark.parametrize("how", ["request_stop", "SIGTERM"])
+def test_the_node_ends_with_the_safe_frames_on_a_stop_request(signal_handlers, how):
+    def stop(node):
+        if how == "SIGTERM":
+            os.kill(os.getpid(), signal.SIGTERM)
+        else:
+            node.request_stop()
+
+    status, frames, node = _run_node(f"firmware-stop-{how}", _loop_closed_then(stop))
+    assert status == 0
+    _tail_is_safe(frames)
+    assert node.sup.first_out == FaultCode.NONE
+
+
+def test_an_exception_in_the_handler_ends_in_the_safe_state_with_status_1(signal_handlers):
+    def patch(node):
+        real = node.frames.on_message
+
+        def on_message(msg, now):
+            if msg.arbitration_id == node.frames.codec.frame_id(BenchReference):
+                raise RuntimeError("injected")
+            return real(msg, now)
+        node.frames.on_message = on_message
+
+    def script(peer, node):
+        _loop_closed_then(lambda n: None)(peer, node)
+        peer.bus.send(peer.codec.encode(BenchReference(amplitude=1e3, frequency=1.0)))
+
+    status, frames, node = _run_node("firmware-exception", script, patch)
+    assert status == 1
+    _tail_is_safe(frames)
+    assert of(ControllerStatus, frames)[-1].fault_code == FaultCode.INTERNAL
+    assert node.sup.first_out == FaultCode.INTERNAL and node.sup.trip_action == TripAction.INTERLOCK

@@ -1,0 +1,812 @@
+"""The safety supervisor through its public interface: SensorSamples and BenchCommands in, Commands out.
+
+The samples are built here from the physics: chamber pressures at the null pressures of the
+plant's steady flow (plant_sim.model.null_pressures, p_S = 250 bar) for a chosen load force, and
+a load cell that agrees with them through eq 4.18 (F_cell = A_A p_A - A_B p_B + F_fric(v_p) + M a,
+the datasheet friction of eq 4.14). Every threshold is taken from the controller's [safety]
+section, never from the detector classes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Callable
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from dbc import BenchCodec, BenchCommand, BenchReference
+from dbc.vocabulary import FIRST_DETECTOR, BenchState, FaultCode, PowerLevel, RefusalReason, Request, TripAction
+from firmware_py.bench_states import Event
+from firmware_py.controller_config import load_controller_config
+from firmware_py.detectors import soft_limit
+from firmware_py.force_loop import ForceController, SensorSample
+from firmware_py.supervisor import Supervisor
+from plant_sim.bench_file import load_bench
+from plant_sim.model import null_pressures
+
+BAR = 1e5
+CONFIG = load_controller_config()
+BENCH = load_bench()
+RAILS = BenchCodec().sensor_rails()
+DT = CONFIG.dt
+SC = CONFIG.safety
+S = BenchState
+# Spool following only reports here: these synthetic samples have no spool that follows the commands.
+QUIET = CONFIG.with_changes(safety=replace(SC, spool_following=replace(SC.spool_following, action=TripAction.NONE)))
+# The readings law comp1 with spool switching and pressure feedback needs to close the loop (SAFETY.md).
+NEEDED_COMP1 = ("p_a", "p_b", "p_s", "p_t", "x_p", "v_p", "x_v")
+SENSOR_BIT = {"p_a": 0, "p_b": 1, "p_s": 2, "p_t": 3, "x_p": 4, "v_p": 5, "x_v": 6, "f_cell": 7}  # the DBC's
+
+
+def bit(code: FaultCode) -> int:
+    """SupervisorStatus.ActiveDetectors: bit i is FaultCode 32 + i (the DBC's comment)."""
+    return 1 << (code - FIRST_DETECTOR)
+
+
+def friction(v: float) -> float:
+    """Eq 4.14 with the controller file's datasheet values [N]."""
+    c = CONFIG
+    stribeck = c.f_c + (c.f_s - c.f_c) * math.exp(-abs(v) / c.c_s)
+    return math.tanh(v / c.gamma) * stribeck + c.b_v * v
+
+
+def reading(force: float = 0.0, *, p_a: float | None = None, p_b: float | None = None, p_s: float = 250 * BAR,
+            p_t: float = 1 * BAR, x_p: float = 0.0, v_p: float = 0.0, x_v: float = 0.0,
+            f_cell: float | None = None, residual: float = 0.0) -> SensorSample:
+    """A sample whose chambers carry the load force ``force`` [N] at null flow (unless p_a, p_b are
+    given) and whose load cell agrees with them (eq 4.18 at constant velocity) but for ``residual``."""
+    if p_a is None:
+        p_a, p_b = null_pressures(BENCH, p_l=force / CONFIG.area_a, p_s=p_s)
+        if p_a < 2 * BAR:  # a large pull: chamber A near tank, B carries it
+            p_a = 2 * BAR
+            p_b = (CONFIG.area_a * p_a - force) / CONFIG.area_b
+    if f_cell is None:
+        f_cell = CONFIG.area_a * p_a - CONFIG.area_b * p_b + friction(v_p) + residual
+    return SensorSample(p_a=p_a, p_b=p_b, p_s=p_s, p_t=p_t, x_p=x_p, v_p=v_p, x_v=x_v, f_cell=f_cell)
+
+
+def at_rail(name: str, side: int = 1, **changes) -> SensorSample:
+    """A rest sample with ``name`` at its transducer's upper (side 1) or lower (side 0) rail."""
+    return replace(reading(**changes), **{name: RAILS[name][side]})
+
+
+class Rig:
+    """One supervisor, the bench PC's request as a level, a sample clock k dt."""
+
+    def __init__(self, config=QUIET, **request):
+        self.sup = Supervisor(config, RAILS)
+        self.k = 0
+        self.x = 0.0  # piston position integrated from the velocities of moving() [m]
+        self.v = None
+        self.cmd = dict(enable=False, law="pi", hydraulic_request="off")
+        self.commands = []
+        if request:
+            self.request(**request)
+
+    @property
+    def now(self) -> float:
+        return self.k * DT
+
+    def request(self, **changes) -> None:
+        self.cmd.update(changes)
+        self.sup.on_bench_command(BenchCommand(**self.cmd), self.now)
+
+    def reset(self) -> None:
+        """A rising and falling ResetFault, as the bench PC sends it."""
+        self.request(reset_fault=True)
+        self.request(reset_fault=False)
+
+    def step(self, sample: SensorSample | Callable, n: int = 1):
+        for _ in range(n):
+            s = sample(self) if callable(sample) else sample
+            command = self.sup.on_sample(s, self.now)
+            self.commands.append(command)
+            self.k += 1
+        return command
+
+    def moving(self, v: float, **changes) -> SensorSample:
+        """The next sample of a piston at velocity v, x_p the trapezoidal integral of v_p."""
+        if self.v is not None:
+            self.x += 0.5 * (self.v + v) * DT
+        self.v = v
+        return reading(x_p=self.x, v_p=v, **changes)
+
+    @property
+    def state(self) -> BenchState:
+        return self.sup.state
+
+
+def closed(config=QUIET, first: SensorSample | Callable | None = None, *, state: BenchState = S.HOLD,
+           **request) -> Rig:
+    """A rig whose loop closed at the first sample: HOLD, or ACTIVE (the reference: hold 0 N); power
+    high, law PI unless told."""
+    rig = Rig(config, **{"enable": True, "hold": state == S.HOLD, "hydraulic_request": "high", **request})
+    rig.step(reading() if first is None else first)
+    assert rig.state == state
+    return rig
+
+
+def active(config=QUIET, first: SensorSample | Callable | None = None, **request) -> Rig:
+    return closed(config, first, state=S.ACTIVE, **request)
+
+
+def assert_interlocked(rig: Rig, code: FaultCode) -> None:
+    """Interlock: FAULT_DISABLED, u_v = 0 with the driver off in the same sample, power off, first-out."""
+    c = rig.commands[-1]
+    assert (rig.state, c.u_v, c.enable, rig.sup.power) == (S.FAULT_DISABLED, 0.0, False, PowerLevel.OFF)
+    assert (rig.sup.first_out, rig.sup.trip_action) == (code, TripAction.INTERLOCK)
+
+
+# --- INIT and the first sample --------------------------------------------------------------------
+
+@pytest.mark.parametrize("bad", [at_rail("p_a"), at_rail("x_p", 0), replace(reading(), v_p=math.nan)],
+                         ids=["p_a at its upper rail", "x_p at its lower rail", "v_p NaN"])
+def test_init_until_the_first_valid_sample(bad):
+    rig = Rig()
+    c = rig.step(bad, 3)
+    assert (rig.state, c.u_v, c.enable) == (S.INIT, 0.0, False)
+    rig.step(reading())
+    assert rig.state == S.DISABLED
+
+
+def test_a_request_in_init_is_pending_then_init_disabled_hold_active_in_the_first_valid_sample():
+    rig = Rig(enable=True, hydraulic_request="high", law="comp1")
+    assert rig.sup.refused == (Request.ENABLE, RefusalReason.NOT_READY)
+    rig.step(at_rail("p_b"))
+    assert (rig.state, rig.sup.refused) == (S.INIT, (Request.ENABLE, RefusalReason.NOT_READY))
+    t = rig.now
+    c = rig.step(reading())
+    steps = [(event, target) for when, _, event, target in rig.sup.machine.history if when == t]
+    assert steps == [(Event.SENSORS_VALID, S.DISABLED), (Event.ENABLE, S.HOLD), (Event.ACTIVATE, S.ACTIVE)]
+    assert (rig.sup.refused, rig.sup.power, c.enable) == ((Request.NONE, RefusalReason.NONE), PowerLevel.HIGH, True)
+
+
+@pytest.mark.parametrize("law", ["pi", "comp1", "comp2", "ff"])
+def test_the_first_command_is_that_of_a_reference_starting_at_the_measured_force(law):
+    """The program asks for 0 N then a 30 kN step; the bench carries 12 kN: the first setpoint is
+    12 kN and the command that of a fresh law at zero error (bumpless)."""
+    measured = 12e3
+    s = reading(measured)
+    rig = Rig(CONFIG, enable=True, hydraulic_request="high", law=law, reference_mode="step")
+    rig.sup.on_bench_reference(BenchReference(amplitude=30e3, frequency=1.0, offset=0.0))
+    c = rig.step(s)
+    fresh = ForceController(CONFIG.with_law(law)).step(s, measured, 0.0)
+    assert rig.state == S.ACTIVE and c.enable
+    assert c.f_ref == pytest.approx(measured, abs=1e-6)
+    assert c.u_v == pytest.approx(fresh.u_v, abs=1e-12)
+    assert abs(c.u_v) < 1e-9
+
+
+# --- hydraulic power and the enable guards ----------------------------------------------------------
+
+def test_power_is_off_by_default_and_enable_is_refused_without_it():
+    rig = Rig(enable=True)
+    c = rig.step(reading(), 5)
+    assert rig.sup.power == PowerLevel.OFF
+    assert (rig.state, c.u_v, c.enable) == (S.DISABLED, 0.0, False)
+    assert rig.sup.refused == (Request.ENABLE, RefusalReason.HYDRAULICS_OFF)
+
+
+@pytest.mark.parametrize("name", NEEDED_COMP1)
+def test_power_on_is_refused_while_a_needed_reading_is_at_its_rail(name):
+    rig = Rig(law="comp1")
+    rig.step(reading())
+    rig.request(hydraulic_request="high")
+    rig.step(at_rail(name), 3)
+    assert rig.sup.power == PowerLevel.OFF
+    assert rig.sup.refused == (Request.POWER_ON, RefusalReason.FEEDBACK_INVALID)
+    assert rig.sup.invalid == 1 << SENSOR_BIT[name]
+
+
+def test_power_on_is_granted_with_only_an_unneeded_reading_at_its_rail():
+    rig = Rig(law="comp1")
+    rig.step(reading())
+    rig.request(hydraulic_request="low")
+    rig.step(at_rail("f_cell"))
+    assert rig.sup.power == PowerLevel.LOW
+
+
+def test_power_on_is_refused_while_a_fault_is_latched():
+    rig = Rig()
+    rig.step(reading())
+    rig.sup.fault(FaultCode.SENSOR_E2E, "CRC errors", rig.now)
+    rig.request(hydraulic_request="high")
+    rig.step(reading(), 3)
+    assert (rig.state, rig.sup.power) == (S.FAULT_DISABLED, PowerLevel.OFF)
+    assert rig.sup.refused == (Request.POWER_ON, RefusalReason.FAULT_LATCHED)
+
+
+def _window(level: PowerLevel) -> tuple[float, float]:
+    w = SC.supply_window
+    if level == PowerLevel.HIGH:
+        return w.high[0] * CONFIG.p_s, w.high[1] * CONFIG.p_s
+    return w.low[0] * w.low_pressure, w.low[1] * w.low_pressure
+
+
+@pytest.mark.parametrize("level, p_s", [(PowerLevel.HIGH, 0.99 * _window(PowerLevel.HIGH)[0]),
+                                        (PowerLevel.HIGH, 1.01 * _window(PowerLevel.HIGH)[1]),
+                                        (PowerLevel.LOW, 0.99 * _window(PowerLevel.LOW)[0]),
+                                        (PowerLevel.LOW, CONFIG.p_s)])
+def test_enable_is_refused_while_p_s_is_outside_the_window_of_the_level(level, p_s):
+    rig = Rig(hydraulic_request=level.name.lower())
+    rig.step(reading(p_s=p_s))
+    rig.request(enable=True)
+    c = rig.step(reading(p_s=p_s), 3)
+    assert (rig.state, c.enable, rig.sup.power) == (S.DISABLED, False, level)
+    assert rig.sup.refused == (Request.ENABLE, RefusalReason.SUPPLY_NOT_AT_PRESSURE)
+
+
+@pytest.mark.parametrize("level", [PowerLevel.HIGH, PowerLevel.LOW])
+def test_enable_is_granted_inside_the_window_of_the_level(level):
+    low, high = _window(level)
+    rig = Rig(hydraulic_request=level.name.lower(), enable=True, hold=True)
+    rig.step(reading(p_s=0.5 * (low + high)))
+    assert rig.state == S.HOLD
+
+
+def test_enable_is_refused_with_invalid_feedback():
+    rig = Rig(hydraulic_request="high")
+    rig.step(reading())
+    rig.request(enable=True)
+    c = rig.step(at_rail("p_a"), 3)
+    assert (rig.state, c.enable) == (S.DISABLED, False)
+    assert rig.sup.refused == (Request.ENABLE, RefusalReason.FEEDBACK_INVALID)
+
+
+def test_a_refused_enable_is_not_retried_until_the_request_changes():
+    rig = Rig(enable=True, hold=True)
+    rig.step(reading(), 2)
+    assert rig.sup.refused == (Request.ENABLE, RefusalReason.HYDRAULICS_OFF)
+    rig.request(hydraulic_request="high")  # the guard now holds, but Enable did not change
+    rig.step(reading(), 50)
+    assert (rig.state, rig.sup.power) == (S.DISABLED, PowerLevel.HIGH)
+    rig.request(enable=False)
+    rig.step(reading())
+    rig.request(enable=True)
+    c = rig.step(reading())
+    assert (rig.state, c.enable) == (S.HOLD, True)
+
+
+def test_after_a_reset_hold_and_active_need_enable_low_once():
+    rig = active()
+    rig.sup.fault(FaultCode.BENCH_PC_TIMEOUT, "silent", rig.now, action=TripAction.HOLD)
+    rig.step(reading())
+    assert rig.state == S.FAULT_HOLD
+    rig.reset()
+    c = rig.step(reading(), 50)
+    assert (rig.state, c.enable, rig.sup.power) == (S.DISABLED, False, PowerLevel.HIGH)
+    rig.request(enable=False)
+    rig.step(reading())
+    rig.request(enable=True)
+    c = rig.step(reading())
+    assert (rig.state, c.enable) == (S.ACTIVE, True)
+
+
+def _interlocked_with_power_requested() -> Rig:
+    rig = active()
+    rig.sup.fault(FaultCode.SENSOR_E2E, "CRC errors", rig.now)
+    rig.step(reading(), 3)  # valid samples: the cause has cleared
+    assert (rig.state, rig.sup.power) == (S.FAULT_DISABLED, PowerLevel.OFF)
+    return rig
+
+
+def test_after_an_interlock_power_on_needs_the_request_to_go_off_once():
+    rig = _interlocked_with_power_requested()
+    rig.reset()
+    rig.step(reading(), 50)
+    assert (rig.state, rig.sup.power) == (S.DISABLED, PowerLevel.OFF)
+    rig.request(hydraulic_request="off")
+    rig.step(reading())
+    rig.request(hydraulic_request="high")
+    rig.step(reading())
+    assert rig.sup.power == PowerLevel.HIGH
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: after an interlock the standing power-on request is blocked "
+                                       "silently; SAFETY.md's request table gives it the reason fault_latched")
+def test_after_an_interlock_the_blocked_power_request_is_reported_as_fault_latched():
+    rig = _interlocked_with_power_requested()
+    assert rig.sup.refused == (Request.POWER_ON, RefusalReason.FAULT_LATCHED)
+
+
+# --- HOLD and DISABLE -----------------------------------------------------------------------------------
+
+def test_active_to_hold_freezes_the_setpoint_of_the_moment_with_rate_zero():
+    """A 10 kN ramp over 1 s with the feed-forward law: its Q_ff carries the reference's rate."""
+    rig = Rig(enable=True, hydraulic_request="high", law="ff", reference_mode="ramp", ramp_time=1.0)
+    rig.sup.on_bench_reference(BenchReference(amplitude=10e3, frequency=1.0, offset=0.0))
+    last = rig.step(reading(), 300)
+    assert rig.state == S.ACTIVE and last.f_ref > 1e3 and last.output.q_ff > 0.0
+    rig.request(hold=True)
+    held = [rig.step(reading()) for _ in range(50)]
+    assert rig.state == S.HOLD
+    assert {c.f_ref for c in held} == {last.f_ref}
+    assert {c.output.q_ff for c in held[1:]} == {0.0}  # the first one still carries the lead's memory
+
+
+@pytest.mark.parametrize("start", ["hold", "active"])
+def test_disable_commands_zero_with_the_driver_off_at_once(start):
+    rig = closed() if start == "hold" else active()
+    rig.step(reading(5e3), 20)
+    rig.request(enable=False)
+    c = rig.step(reading(5e3))
+    assert (rig.state, c.u_v, c.enable) == (S.DISABLED, 0.0, False)
+
+
+# --- detectors: every one trips with its configured action ------------------------------------------
+
+@dataclass(frozen=True)
+class Trip:
+    """A detector case: ``base`` samples close the loop (or leave it open), ``bad`` samples meet the
+    condition; ``n`` of them trip it (n - 1 do not)."""
+
+    name: str
+    code: FaultCode
+    action: TripAction
+    n: int
+    bad: Callable[[Rig], SensorSample]
+    base: Callable[[Rig], SensorSample] = lambda rig: reading()
+    loop: str = "hold"  # "hold": the loop closed at the first sample; "open": DISABLED, power high
+    config: object = QUIET
+
+
+def _limit(name: str, side: str) -> tuple[FaultCode, TripAction, int]:
+    lim = getattr(SC, name)
+    code = FaultCode[f"{name.upper()}_{side.upper()}"]
+    return code, getattr(lim, f"{side}_action"), lim.persistence
+
+
+def _pressures_for(p_a: float, p_b: float) -> SensorSample:
+    return reading(p_a=p_a, p_b=p_b)
+
+
+_X_NEAR = SC.position.upper - 0.2e-3  # 0.2 mm inside: a step across the limit smaller than the
+_X_OVER = SC.position.upper + 0.2e-3  # motion consistency's 1 mm
+_V0 = 0.99 * SC.velocity.upper
+_V1 = 1.03 * SC.velocity.upper  # a 3 % step: M a stays well below the load cell's tolerance
+_P_OVER = SC.p_a.upper + 5 * BAR
+_P_UNDER = 0.6 * SC.p_a.lower
+_SW = SC.supply_window
+_WINDOW = _window(PowerLevel.HIGH)
+
+TRIPS = [
+    Trip("force upper", *_limit("force", "upper"), bad=lambda r: reading(1.05 * SC.force.upper),
+         base=lambda r: reading(0.5 * SC.force.upper)),
+    Trip("force lower", *_limit("force", "lower"), bad=lambda r: reading(1.05 * SC.force.lower),
+         base=lambda r: reading(0.5 * SC.force.lower)),
+    Trip("position upper", *_limit("position", "upper"), bad=lambda r: reading(x_p=_X_OVER),
+         base=lambda r: reading(x_p=_X_NEAR)),
+    Trip("position lower", *_limit("position", "lower"), bad=lambda r: reading(x_p=-_X_OVER),
+         base=lambda r: reading(x_p=-_X_NEAR)),
+    Trip("velocity upper", *_limit("velocity", "upper"), bad=lambda r: r.moving(_V1), base=lambda r: r.moving(_V0)),
+    Trip("velocity lower", *_limit("velocity", "lower"), bad=lambda r: r.moving(-_V1), base=lambda r: r.moving(-_V0)),
+    Trip("p_A upper", *_limit("p_a", "upper"), bad=lambda r: _pressures_for(_P_OVER, _P_OVER - 20 * BAR)),
+    Trip("p_B upper", *_limit("p_b", "upper"), bad=lambda r: _pressures_for(_P_OVER - 20 * BAR, _P_OVER)),
+    Trip("p_A lower", *_limit("p_a", "lower"), bad=lambda r: _pressures_for(_P_UNDER, 30 * BAR)),
+    Trip("p_B lower", *_limit("p_b", "lower"), bad=lambda r: _pressures_for(30 * BAR, _P_UNDER)),
+    # p_S above its limit before it ever entered the window (above the limit, the window trips first)
+    Trip("p_S upper", FaultCode.P_S_UPPER, SC.p_s.upper_action, SC.p_s.persistence,
+         bad=lambda r: reading(p_s=SC.p_s.upper + 5 * BAR), base=lambda r: reading(p_s=SC.p_s.upper - 5 * BAR),
+         loop="open"),
+    Trip("tracking error", FaultCode.TRACKING_ERROR, SC.tracking_error.upper_action, SC.tracking_error.persistence,
+         bad=lambda r: reading(1.25 * SC.tracking_error.upper)),
+    Trip("load cell plausibility", FaultCode.CELL_PLAUSIBILITY, SC.cell_plausibility.action,
+         SC.cell_plausibility.persistence, bad=lambda r: r.moving(0.01, residual=1.2 * SC.cell_plausibility.tolerance),
+         base=lambda r: r.moving(0.01)),
+    Trip("load cell plausibility, negative", FaultCode.CELL_PLAUSIBILITY, SC.cell_plausibility.action,
+         SC.cell_plausibility.persistence, bad=lambda r: reading(20e3, residual=-1.2 * SC.cell_plausibility.tolerance),
+         base=lambda r: reading(20e3)),
+    Trip("motion consistency", FaultCode.MOTION_CONSISTENCY, SC.motion_consistency.action,
+         SC.motion_consistency.persistence, bad=lambda r: reading(x_p=1.5 * SC.motion_consistency.tolerance)),
+    Trip("supply window, p_S low", FaultCode.SUPPLY_WINDOW, _SW.action, _SW.persistence,
+         bad=lambda r: reading(p_s=0.98 * _WINDOW[0])),
+    Trip("supply window, p_S high", FaultCode.SUPPLY_WINDOW, _SW.action, _SW.persistence,
+         bad=lambda r: reading(p_s=0.5 * (_WINDOW[1] + SC.p_s.upper))),
+    Trip("supply window, p_T", FaultCode.SUPPLY_WINDOW, _SW.action, _SW.persistence,
+         bad=lambda r: reading(p_t=CONFIG.p_t + 1.2 * _SW.tank_tolerance)),
+    Trip("pressure order, p_A above p_S", FaultCode.PRESSURE_ORDER, SC.pressure_order.action,
+         SC.pressure_order.persistence,
+         bad=lambda r: _pressures_for(250 * BAR + 1.3 * SC.pressure_order.tolerance, 200 * BAR)),
+    Trip("pressure order, p_B above p_S", FaultCode.PRESSURE_ORDER, SC.pressure_order.action,
+         SC.pressure_order.persistence,
+         bad=lambda r: _pressures_for(200 * BAR, 250 * BAR + 1.3 * SC.pressure_order.tolerance)),
+    Trip("spool following", FaultCode.SPOOL_FOLLOWING, SC.spool_following.action, SC.spool_following.persistence,
+         bad=lambda r: reading(x_v=1.5 * SC.spool_following.tolerance), config=CONFIG),
+    Trip("spool following, negative", FaultCode.SPOOL_FOLLOWING, SC.spool_following.action,
+         SC.spool_following.persistence, bad=lambda r: reading(x_v=-1.5 * SC.spool_following.tolerance), config=CONFIG),
+]
+
+
+def _armed(case: Trip) -> Rig:
+    if case.loop == "hold":
+        rig = closed(case.config, case.base)
+    else:
+        rig = Rig(case.config, hydraulic_request="high")
+        rig.step(case.base)
+    rig.step(case.base, 25)  # the detectors' windows fill (motion consistency: 20 samples)
+    assert rig.sup.first_out == FaultCode.NONE and rig.sup.present & bit(case.code) == 0
+    return rig
+
+
+@pytest.mark.parametrize("case", TRIPS, ids=[c.name for c in TRIPS])
+def test_every_detector_trips_after_its_persistence_with_its_configured_action(case):
+    rig = _armed(case)
+    state = rig.state
+    if case.n > 1:
+        rig.step(case.bad, case.n - 1)
+        assert (rig.sup.first_out, rig.state) == (FaultCode.NONE, state)
+        assert rig.sup.present & bit(case.code)
+    setpoint = rig.commands[-1].f_ref
+    c = rig.step(case.bad)
+    assert rig.sup.present & bit(case.code)
+    if case.action == TripAction.NONE:  # indicate: reported, never latched
+        rig.step(case.bad, 10)
+        assert (rig.sup.first_out, rig.state, rig.sup.present & bit(case.code)) == (FaultCode.NONE, state,
+                                                                                   bit(case.code))
+        return
+    assert rig.sup.first_out == case.code
+    assert rig.sup.trips[0].code == case.code and rig.sup.trips[0].action == case.action
+    if case.action == TripAction.INTERLOCK:
+        assert_interlocked(rig, case.code)
+    elif case.action == TripAction.STOP:
+        assert (rig.state, c.enable, c.f_ref) == (S.FAULT_REACTION, True, setpoint)
+    else:
+        assert (rig.state, c.enable, c.f_ref) == (S.FAULT_HOLD, True, setpoint)
+
+
+def test_the_default_actions_are_those_of_the_controller_file():
+    """The table above reads the actions from the config; pin the file's comments too."""
+    assert (SC.force.upper_action, SC.position.upper_action, SC.velocity.lower_action) == (
+        TripAction.STOP, TripAction.INTERLOCK, TripAction.INTERLOCK)
+    assert (SC.tracking_error.upper_action, SC.specimen_break.action, SC.stop_taper_s) == (
+        TripAction.STOP, TripAction.INTERLOCK, 1.0)
+    assert (SC.p_a.lower_action, SC.flow_balance.action, SC.bench_pc_action) == (
+        TripAction.NONE, TripAction.NONE, TripAction.STOP)
+
+
+def test_the_load_cell_residual_below_its_tolerance_does_not_trip():
+    rig = closed(first=lambda r: r.moving(0.01))
+    rig.step(lambda r: r.moving(0.01, residual=0.8 * SC.cell_plausibility.tolerance), 200)
+    assert rig.sup.first_out == FaultCode.NONE and rig.state == S.HOLD
+
+
+def test_valve_saturation_trips_after_its_time_saturated_with_stop():
+    """15 kN of error (below the tracking limit) saturates the PI once kp e + j T_s ki e > 1 (its
+    integral includes the error of the step); the trip comes after 1 s of saturation."""
+    rig = closed()
+    error = 0.75 * SC.tracking_error.upper
+    bad = reading(error)
+    gains = CONFIG.force_pi
+    first_saturated = math.floor((1.0 - gains.kp * error) / (DT * gains.ki * error)) + 1
+    steps = [rig.step(bad).output.saturated for _ in range(first_saturated)]
+    assert steps == [False] * (first_saturated - 1) + [True]
+    n = round(SC.valve_saturation.upper / DT)
+    rig.step(bad, n - 1)
+    assert rig.state == S.HOLD and rig.sup.first_out == FaultCode.NONE
+    c = rig.step(bad)
+    assert (rig.sup.first_out, rig.state, rig.sup.trip_action) == (FaultCode.VALVE_SATURATION, S.FAULT_REACTION,
+                                                                  SC.valve_saturation.upper_action)
+    assert c.enable
+
+
+def _frozen_cell(rig: Rig, frozen: int) -> SensorSample:
+    """A moving piston (20 mm/s) whose load cell stops changing after 30 samples; the pressures
+    wobble by a pascal, the PI opens the valve beyond min_valve on a 5 kN error."""
+    wobble = (rig.k % 2) * 1.0
+    s = rig.moving(0.02)
+    p_a, p_b = null_pressures(BENCH, p_l=5e3 / CONFIG.area_a)
+    cell = CONFIG.area_a * p_a - CONFIG.area_b * p_b + friction(0.02)
+    return replace(s, p_a=p_a + wobble, p_b=p_b + wobble, f_cell=cell + (rig.k % 2 if rig.k < frozen else 0.0))
+
+
+def test_a_frozen_load_cell_trips_after_its_samples_unchanged_while_the_piston_moves():
+    rig = closed(first=lambda r: r.moving(0.02))
+    frozen = 30
+    n = SC.frozen_sensor.samples
+    rig.step(lambda r: _frozen_cell(r, frozen), frozen - rig.k)  # up to the first frozen reading
+    assert all(abs(c.u_v) > SC.frozen_sensor.min_valve for c in rig.commands[5:])
+    rig.step(lambda r: _frozen_cell(r, frozen), n)  # n - 1 periods unchanged (n readings)
+    assert rig.sup.first_out == FaultCode.NONE
+    rig.step(lambda r: _frozen_cell(r, frozen))
+    assert_interlocked(rig, FaultCode.FROZEN_SENSOR)
+    assert "f_cell" in rig.sup.trips[0].detail
+
+
+def test_readings_identical_at_rest_are_not_frozen():
+    rig = closed(first=reading(5e3))
+    rig.step(reading(5e3), 3 * SC.frozen_sensor.samples)
+    assert rig.sup.first_out == FaultCode.NONE
+
+
+def _drop(rig: Rig, profile: list[float]):
+    for f in profile:
+        rig.step(reading(f))
+
+
+def test_specimen_break_a_sudden_drop_of_the_load_cell_interlocks_at_once():
+    """10 kN falls to 25 % of it within one sample (an intact spring loses ~0.24 kN a sample)."""
+    rig = closed(first=reading(10e3))
+    rig.step(reading(10e3), 5)
+    rig.step(reading(0.25 * 10e3))
+    assert_interlocked(rig, FaultCode.SPECIMEN_BREAK)
+
+
+def test_specimen_break_a_fall_to_more_than_the_fraction_does_not_trip():
+    rig = closed(first=reading(10e3))
+    rig.step(reading(10e3), 5)
+    rig.step(reading((SC.specimen_break.drop_fraction + 0.05) * 10e3), 20)
+    assert rig.sup.first_out == FaultCode.NONE
+
+
+def test_specimen_break_a_drop_from_below_the_arming_force_does_not_trip():
+    rig = closed(first=reading(0.9 * SC.specimen_break.drop_arm))
+    rig.step(reading(0.9 * SC.specimen_break.drop_arm), 5)
+    rig.step(reading(0.0), 5)
+    assert rig.sup.first_out == FaultCode.NONE
+
+
+@pytest.mark.parametrize("within", range(1, SC.specimen_break.drop_window + 1))
+def test_specimen_break_a_fall_within_the_drop_window_trips(within):
+    """From 10 kN to 25 % of it in ``within`` samples, through 60 % of it."""
+    rig = closed(first=reading(10e3))
+    rig.step(reading(10e3), 5)
+    _drop(rig, [6e3] * (within - 1) + [2.5e3])
+    assert rig.sup.first_out == FaultCode.SPECIMEN_BREAK
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: detectors.SpecimenBreak keeps drop_window + 1 previous samples "
+                                       "(deque maxlen drop_window + 1, peak taken before the append): a fall that "
+                                       "takes drop_window + 1 samples trips; the config and the oracle say within "
+                                       "drop_window")
+def test_specimen_break_a_fall_slower_than_the_drop_window_does_not_trip():
+    """10 kN, then 6 kN for drop_window samples, then 2.5 kN: within any drop_window samples the
+    force falls to no less than 2.5/6 = 42 % of its peak (the 30 % criterion is not met)."""
+    rig = closed(first=reading(10e3))
+    rig.step(reading(10e3), 5)
+    _drop(rig, [6e3] * SC.specimen_break.drop_window + [2.5e3])
+    assert rig.sup.first_out == FaultCode.NONE
+
+
+def _unload_then_travel(peak: float, moving: int) -> list[SensorSample]:
+    """The cell at ``peak``, unloaded at rest by 0.1 kN a sample (never a sudden drop) to 0.2 kN,
+    which it then keeps while the piston travels from x_p = 0 at 20 mm/s for ``moving`` samples
+    (readings wobbling by a pascal and a newton: nothing is frozen)."""
+    out = [reading(peak - 100.0 * j) for j in range(round((peak - 200.0) / 100.0) + 1)]
+    x, v = 0.0, 0.02
+    for j in range(moving):
+        x += 0.5 * v * DT if j == 0 else v * DT
+        s, w = reading(200.0 - friction(v), v_p=v, x_p=x), j % 2
+        out.append(replace(s, p_a=s.p_a + w, p_b=s.p_b + w, f_cell=s.f_cell + w))
+    return out
+
+
+@pytest.mark.parametrize("loaded", [True, False], ids=["loaded beyond drop_arm before", "never loaded"])
+def test_specimen_break_the_cell_unloaded_while_the_piston_travels(loaded):
+    """Once the specimen carried drop_arm, an unloaded cell over ``travel`` of piston travel (from
+    x_p = 0, where it unloaded) interlocks at the first sample that far; never loaded, nothing."""
+    sb = SC.specimen_break
+    samples = _unload_then_travel((1.2 if loaded else 0.8) * sb.drop_arm, round(1.2 * sb.travel / (0.02 * DT)))
+    rig = closed(first=samples[0])
+    for s in samples[1:]:
+        rig.step(s)
+        if rig.sup.first_out != FaultCode.NONE:
+            break
+    if loaded:
+        assert_interlocked(rig, FaultCode.SPECIMEN_BREAK)
+        assert sb.travel <= s.x_p < sb.travel + 0.02 * DT
+    else:
+        assert (rig.sup.first_out, s is samples[-1]) == (FaultCode.NONE, True) and s.x_p > sb.travel
+
+
+def _leaking(x_v: float) -> SensorSample:
+    return reading(x_v=x_v)
+
+
+def _flow_residual(x_v: float) -> float:
+    """The valve's flows (eqs 4.8-4.9) at spool x_v with unchanging chamber pressures at rest:
+    all of it unaccounted for [m^3/s]."""
+    s = _leaking(x_v)
+    k_v = CONFIG.q_n / math.sqrt(CONFIG.dp_n)
+    q_a = k_v * x_v * math.sqrt(s.p_s - s.p_a)
+    q_b = CONFIG.sigma * k_v * x_v * math.sqrt(s.p_b - s.p_t)
+    return max(abs(q_a), abs(q_b))
+
+
+def test_flow_balance_indicates_unexplained_flow_without_latching():
+    fb = SC.flow_balance
+    x_v = 2.0 * fb.tolerance / _flow_residual(1.0)  # twice the tolerance, inside max_spool
+    assert x_v <= fb.max_spool and x_v < SC.spool_following.tolerance
+    assert _flow_residual(x_v) == pytest.approx(2.0 * fb.tolerance)
+    rig = closed(CONFIG, first=_leaking(x_v))
+    rig.step(_leaking(x_v), fb.persistence - 1)  # rows 2 .. n: the average is not yet full
+    assert rig.sup.present & bit(FaultCode.FLOW_BALANCE) == 0
+    rig.step(_leaking(x_v))
+    assert rig.sup.present & bit(FaultCode.FLOW_BALANCE)
+    rig.step(_leaking(x_v), 200)
+    assert rig.sup.present & bit(FaultCode.FLOW_BALANCE)
+    assert (rig.state, rig.sup.first_out) == (S.HOLD, FaultCode.NONE)
+
+
+def test_flow_balance_half_the_tolerance_is_not_reported():
+    x_v = 0.5 * SC.flow_balance.tolerance / _flow_residual(1.0)
+    rig = closed(CONFIG, first=_leaking(x_v))
+    rig.step(_leaking(x_v), 200)
+    assert rig.sup.present & bit(FaultCode.FLOW_BALANCE) == 0
+
+
+def test_supply_window_not_entered_within_settle_time_trips():
+    """Power high but p_S stays at 100 bar: the window trips once settle_s has passed."""
+    sw = SC.supply_window
+    rig = Rig(hydraulic_request="high")
+    settle = round(sw.settle_s / DT)  # samples after the change; outside from the next one on
+    rig.step(reading(p_s=100 * BAR), settle + sw.persistence - 1)
+    assert rig.sup.first_out == FaultCode.NONE
+    rig.step(reading(p_s=100 * BAR))
+    assert (rig.sup.first_out, rig.state, rig.sup.power) == (FaultCode.SUPPLY_WINDOW, S.FAULT_DISABLED,
+                                                             PowerLevel.OFF)
+
+
+# --- reactions ----------------------------------------------------------------------------------------
+
+def _raised_cosine_taper(start: float, i: int, n: int) -> float:
+    """The stop taper from ``start`` to 0 over n samples: start (1 - w(i/n)), w = (1 - cos(pi s)) / 2."""
+    s = min(max(i / n, 0.0), 1.0)
+    return start * (1.0 - 0.5 * (1.0 - math.cos(math.pi * s)))
+
+
+def _stopped_at(force: float) -> tuple[Rig, SensorSample]:
+    """HOLD at ``force``, then the stop of the force limit on its side; the reading beyond it."""
+    over = reading(1.05 * (SC.force.upper if force > 0 else SC.force.lower))
+    rig = closed(first=reading(force))
+    rig.step(reading(force), 10)
+    rig.step(over, SC.force.persistence)
+    assert rig.state == S.FAULT_REACTION
+    return rig, over
+
+
+def _silenced_at(force: float) -> tuple[Rig, SensorSample]:
+    """HOLD at ``force``, then the bench PC's silence with its configured action (stop), between samples."""
+    rig = closed(first=reading(force))
+    rig.step(reading(force), 10)
+    rig.sup.fault(FaultCode.BENCH_PC_TIMEOUT, "silent", rig.now, action=SC.bench_pc_action)
+    assert rig.state == S.FAULT_REACTION
+    return rig, reading(force)
+
+
+@pytest.mark.parametrize("start, stop", [(50e3, _stopped_at), (-30e3, _silenced_at)],
+                         ids=["force limit at 50 kN", "bench PC silent at -30 kN"])
+def test_stop_tapers_the_setpoint_to_zero_with_a_raised_cosine_then_holds_zero(start, stop):
+    rig, reading_now = stop(start)
+    n = round(SC.stop_taper_s / DT)
+    taper = [rig.commands[-1]] + [rig.step(reading_now) for _ in range(n + 5)]  # [0]: the setpoint of the trip
+    for i in (0, n // 4, n // 2, 3 * n // 4, n - 1):
+        assert taper[i].f_ref == pytest.approx(_raised_cosine_taper(start, i, n), abs=1e-6), i
+    assert taper[n // 2].f_ref == pytest.approx(start / 2, abs=1e-6)
+    assert all(c.enable for c in taper)
+    assert [c.f_ref for c in taper[n:]] == [0.0] * 6
+    assert rig.state == S.FAULT_HOLD
+    assert rig.sup.machine.history[-1][2] == Event.REACTION_HOLD
+
+
+def test_hold_action_holds_the_setpoint_of_the_moment():
+    """The force limit configured to hold: FAULT_HOLD at the ramp's setpoint of the trip sample."""
+    config = QUIET.with_changes(safety=replace(QUIET.safety, force=replace(SC.force, upper_action=TripAction.HOLD)))
+    rigs = [Rig(config, enable=True, hydraulic_request="high", reference_mode="ramp", ramp_time=1.0)
+            for _ in range(2)]
+    for rig in rigs:
+        rig.sup.on_bench_reference(BenchReference(amplitude=20e3, frequency=1.0, offset=0.0))
+        rig.step(reading(), 300)
+    tripped, twin = rigs
+    tripped.step(reading(1.05 * SC.force.upper), SC.force.persistence)
+    twin.step(reading(), SC.force.persistence)
+    assert (tripped.state, tripped.sup.first_out) == (S.FAULT_HOLD, FaultCode.FORCE_UPPER)
+    setpoint = twin.commands[-1].f_ref
+    assert tripped.commands[-1].f_ref == setpoint != tripped.commands[-2].f_ref
+    later = [tripped.step(reading(1.05 * SC.force.upper)) for _ in range(100)]
+    assert {c.f_ref for c in later} == {setpoint} and all(c.enable for c in later)
+
+
+def test_a_more_severe_trip_during_a_stop_escalates_and_the_first_out_stays_the_first():
+    rig, over = _stopped_at(50e3)
+    rig.step(over, 100)
+    rig.sup.fault(FaultCode.BENCH_PC_TIMEOUT, "silent", rig.now, action=TripAction.HOLD)  # less severe: nothing
+    rig.step(over)
+    assert (rig.state, rig.sup.trip_action, len(rig.sup.trips)) == (S.FAULT_REACTION, TripAction.STOP, 1)
+    rig.step(replace(over, x_p=-_X_OVER))  # position: an interlock (the loop is still closed)
+    assert (rig.state, rig.commands[-1].enable, rig.sup.power) == (S.FAULT_DISABLED, False, PowerLevel.OFF)
+    assert (rig.sup.first_out, rig.sup.trip_action) == (FaultCode.FORCE_UPPER, TripAction.INTERLOCK)
+    assert [t.code for t in rig.sup.trips] == [FaultCode.FORCE_UPPER, FaultCode.POSITION_LOWER]
+
+
+def test_reset_is_refused_while_the_cause_is_present_and_accepted_once_it_cleared():
+    tol = SC.cell_plausibility.tolerance
+    rig = closed(first=reading(20e3))
+    rig.step(reading(20e3, residual=1.5 * tol), SC.cell_plausibility.persistence)
+    assert_interlocked(rig, FaultCode.CELL_PLAUSIBILITY)
+    rig.step(reading(20e3, residual=1.5 * tol))
+    rig.reset()
+    assert rig.state == S.FAULT_DISABLED
+    assert rig.sup.refused == (Request.RESET, RefusalReason.CAUSE_PRESENT)
+    assert rig.sup.first_out == FaultCode.CELL_PLAUSIBILITY
+    rig.step(reading(20e3))
+    rig.reset()
+    assert (rig.state, rig.sup.first_out, rig.sup.refused) == (S.DISABLED, FaultCode.NONE,
+                                                               (Request.NONE, RefusalReason.NONE))
+
+
+@pytest.mark.parametrize("code", [FaultCode.SENSOR_TIMEOUT, FaultCode.SENSOR_RANGE])
+def test_a_communication_fault_cannot_be_reset_before_a_valid_sample(code):
+    rig = active()
+    rig.sup.fault(code, "lost", rig.now)
+    rig.reset()
+    assert rig.sup.refused == (Request.RESET, RefusalReason.CAUSE_PRESENT)
+    rig.step(reading())
+    rig.reset()
+    assert rig.state == S.DISABLED
+
+
+# --- soft position limits -------------------------------------------------------------------------------
+
+_SL = SC.soft_limits
+
+
+@given(u=st.floats(-1.0, 1.0), x=st.floats(-0.36, 0.36), v=st.floats(-3.0, 3.0))
+def test_soft_limit_tapers_only_the_opening_towards_the_near_end_stop(u, x, v):
+    out, limiting = soft_limit(u, x, v, _SL.envelope, _SL.zone, _SL.braking_time)
+    ahead = x + v * _SL.braking_time  # the position the taper is taken at
+    room = ahead + _SL.envelope if u > 0 else _SL.envelope - ahead  # u > 0 drives x_p towards -L/2
+    assert abs(out) <= max(0.0, min(1.0, room / _SL.zone)) or out == u == 0.0
+    assert out == 0.0 or math.copysign(1.0, out) == math.copysign(1.0, u)
+    assert abs(out) <= abs(u)
+    assert limiting == (out != u)
+    if (u > 0 and ahead >= 0) or (u < 0 and ahead <= 0) or abs(ahead) <= _SL.envelope - _SL.zone:
+        assert (out, limiting) == (u, False)
+
+
+def test_soft_limit_shapes_the_command_of_a_closed_loop_near_the_envelope():
+    """10 mm before the envelope at rest, the PI pushing towards it: at most room/zone = 1/4 open."""
+    x = -(_SL.envelope - 0.25 * _SL.zone)
+    towards, away = closed(first=reading(x_p=x)), closed(first=reading(x_p=x))
+    c = towards.step(reading(-8e3, x_p=x), 100)  # the force fell: the PI opens S->A (u > 0, towards -L/2)
+    assert c.u_v == pytest.approx(0.25) and towards.sup.soft_limit_active
+    c = away.step(reading(8e3, x_p=x), 100)  # the force rose: u < 0, away from the near stop, untouched
+    assert c.u_v < -0.25 and not away.sup.soft_limit_active
+
+
+# --- invalid readings -----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("side", [0, 1], ids=["lower rail", "upper rail"])
+@pytest.mark.parametrize("name", NEEDED_COMP1)
+def test_a_needed_reading_at_its_rail_with_the_loop_closed_latches_sensor_range_in_the_same_sample(name, side):
+    rig = closed(law="comp1")
+    rig.step(reading(), 5)
+    rig.step(at_rail(name, side))
+    assert_interlocked(rig, FaultCode.SENSOR_RANGE)
+    assert rig.sup.invalid == 1 << SENSOR_BIT[name]
+
+
+@pytest.mark.parametrize("name", NEEDED_COMP1)
+def test_a_needed_reading_not_finite_latches_non_finite(name):
+    rig = closed(law="comp1")
+    rig.step(replace(reading(), **{name: math.nan}))
+    assert_interlocked(rig, FaultCode.NON_FINITE)
+
+
+def test_a_reading_the_law_does_not_need_at_its_rail_only_sets_its_bit():
+    rig = active()
+    c = rig.step(at_rail("f_cell"), 20)
+    assert (rig.state, rig.sup.first_out, c.enable) == (S.ACTIVE, FaultCode.NONE, True)
+    assert rig.sup.invalid == 1 << SENSOR_BIT["f_cell"]
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: a NaN in a reading the law does not need (F_cell with pressure "
+                                       "feedback) latches non_finite through the force loop's input guard; "
+                                       "SAFETY.md faults only on needed readings")
+def test_a_reading_the_law_does_not_need_not_finite_only_sets_its_bit():
+    rig = active()
+    c = rig.step(replace(reading(), f_cell=math.nan))
+    assert (rig.state, rig.sup.first_out, c.enable) == (S.ACTIVE, FaultCode.NONE, True)
+    assert rig.sup.invalid == 1 << SENSOR_BIT["f_cell"]
