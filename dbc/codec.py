@@ -17,6 +17,7 @@ carries.
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 import numbers
 import operator
@@ -28,6 +29,7 @@ import cantools
 from dbc import e2e_protection as e2e
 from dbc.compiled_message import CompiledMessage
 from dbc.database import load_database
+from dbc.frame_values import compile_values_codec
 from dbc.errors import (
     E2ECrcError,
     EncodeError,
@@ -51,6 +53,11 @@ from dbc.frames import (
 )
 from dbc.units import Unit, unit_of
 from dbc.vocabulary import check_value_tables
+
+_Message = can.Message
+if tuple(inspect.signature(can.Message).parameters)[:8] != (
+        "timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "channel", "dlc", "data"):
+    raise ImportError("dbc.codec: can.Message's parameters are not in the order _sealed passes them")
 
 # Field kinds: how a dataclass field maps to its signal.
 SI = "si"  # float, SI <-> DBC unit, range-checked
@@ -235,7 +242,11 @@ class _Frame:
     message: cantools.database.can.Message
     packer: CompiledMessage  # cantools' pack/unpack of this message, compiled (bit-for-bit equal)
     data_id: int
-    fields: tuple[_Field, ...]
+    fields: tuple[_Field, ...]  # in LAYOUTS order (the order of the checks)
+    decode_values: object  # msg -> field values (tuple) | None: dbc.frame_values
+    encode_values: object  # (field values, counter) -> payload | None
+    frame_id: int
+    value_fields: tuple[_Field, ...]  # the fields in the frame type's dataclass order (the values')
 
     @property
     def name(self) -> str:
@@ -262,6 +273,10 @@ class BenchCodec:
             raise ValueError(f"DBC: E2E data IDs are not unique: {data_ids}")
         self._tx_counter = {frame_id: 0 for frame_id in self._by_id}
         self._rx_counters = e2e.CounterCheck(max_lost=max_lost_frames)
+        self._hydraulic, self._motion, self._force = (self._frames[t] for t in
+                                                      (SensorHydraulic, SensorMotion, SensorForce))
+        self._sensor_readings = operator.attrgetter(*SENSOR_FIELDS)
+        self._sensor_ranges = tuple(self.sensor_range(name) for name in SENSOR_FIELDS)
 
     # -- identification ------------------------------------------------------------------------
     def frame_id(self, frame_type: type) -> int:
@@ -308,6 +323,26 @@ class BenchCodec:
         of its range reads; otherwise an out-of-range value raises EncodeError. All three frames
         are checked before any counter advances.
         """
+        return self.encode_sensor_readings(sample.sample_index, sample, saturate=saturate)
+
+    def encode_sensor_readings(self, k: int, readings, *, saturate: bool = False
+                               ) -> tuple[can.Message, can.Message, can.Message]:
+        """``encode_sensors`` of sample index ``k`` and the eight readings of any object with the
+        attributes p_a, p_b, p_s, p_t, x_p, v_p, x_v, f_cell (SI): the same frames, counters and
+        errors, without building a TransducerSample and the frames' dataclasses first."""
+        values = self._sensor_readings(readings)  # in SENSOR_FIELDS order
+        if saturate:
+            values = [lo if x < lo else hi if x > hi else x for x, (lo, hi) in zip(values, self._sensor_ranges)]
+        p_a, p_b, p_s, x_p, v_p, x_v, f_cell, p_t = values
+        counters = self._tx_counter
+        parts = ((self._hydraulic, (k, p_a, p_b, p_s)), (self._motion, (k, x_p, v_p, x_v)),
+                 (self._force, (k, f_cell, p_t)))
+        payloads = [frame.encode_values(v, counters[frame.frame_id]) for frame, v in parts]
+        if None not in payloads:
+            return tuple(self._sealed(frame, counters[frame.frame_id], payload)
+                         for (frame, _), payload in zip(parts, payloads))
+        # not the plain case (an unusual type, a value the strict encoding refuses): step by step
+        sample = dataclasses.replace(_transducer_sample(readings), sample_index=k)
         if saturate:
             sample = self.saturate_sensors(sample)
         parts = _sensor_frames(sample)
@@ -350,6 +385,51 @@ class BenchCodec:
 
     def decode_bench_reference(self, msg: can.Message) -> BenchReference:
         return self._decode_as(msg, BenchReference)
+
+    # -- the hot path: field values without the frames' dataclasses (dbc/frame_values.py) -----
+    def values_decoder(self, frame_type: type):
+        """The generated decoder of one frame type: ``decoder(msg)`` -> the frame's field values (a
+        tuple in the dataclass's field order) exactly as ``decode(msg, check_counter=False)``
+        gives them, or None where that raises (call it then for the error). Counters untouched."""
+        return self._frames[frame_type].decode_values
+
+    def field_values(self, value) -> tuple:
+        """A frame value's fields as a tuple in the dataclass's order (what values_decoder gives)."""
+        return tuple(getattr(value, f.name) for f in self._frame_of(value).value_fields)
+
+    def encode_values(self, frame_type: type, values: tuple) -> can.Message:
+        """``encode(frame_type(**fields))`` for the field values in the dataclass's order, without
+        building the value: the same message, the same counter step, the same errors."""
+        frame = self._frames[frame_type]
+        counter = self._tx_counter[frame.frame_id]
+        payload = frame.encode_values(values, counter)
+        if payload is None:  # not the plain case: the full strict encoding raises or packs it
+            return self.encode(frame_type(**{f.name: v for f, v in zip(frame.value_fields, values)}))
+        return self._sealed(frame, counter, payload)
+
+    def values_encoder(self, frame_type: type):
+        """:meth:`encode_values` of one frame type as a function of the values alone."""
+        frame = self._frames[frame_type]
+        fast, frame_id, seal = frame.encode_values, frame.frame_id, self._sealed
+
+        def encode(values: tuple) -> can.Message:
+            counter = self._tx_counter[frame_id]
+            payload = fast(values, counter)
+            if payload is None:
+                return self.encode_values(frame_type, values)
+            return seal(frame, counter, payload)
+        return encode
+
+    def counter_is_next(self, frame_id: int, counter: int) -> bool:
+        """The common case of the receiver's counter check: ``counter`` follows the last one of
+        ``frame_id`` by one, and is taken (True). False changes nothing: check_counter decides.
+        (``counter_check_fast`` is the same function, bound: one call fewer per frame.)"""
+        return self._rx_counters.accept_next(frame_id, counter)
+
+    @property
+    def counter_check_fast(self):
+        """:meth:`counter_is_next` as the receiver state's own bound method."""
+        return self._rx_counters.accept_next
 
     def check_counter(self, msg: can.Message) -> None:
         """The alive-counter check of a frame decoded with ``check_counter=False``, done now.
@@ -428,11 +508,16 @@ class BenchCodec:
             raise TypeError(f"not a bench frame value: {type(value).__name__}") from None
 
     def _protected_message(self, frame: _Frame, signals: dict) -> can.Message:
-        frame_id = frame.message.frame_id
-        counter = self._tx_counter[frame_id]
-        data = e2e.protect(_payload(frame, signals, counter=counter), frame.data_id)
-        self._tx_counter[frame_id] = (counter + 1) % e2e.COUNTER_MODULO
-        return can.Message(arbitration_id=frame_id, is_extended_id=False, data=data)
+        counter = self._tx_counter[frame.frame_id]
+        return self._sealed(frame, counter, _payload(frame, signals, counter=counter))
+
+    def _sealed(self, frame: _Frame, counter: int, payload: bytes) -> can.Message:
+        """The message of a payload packed with alive counter ``counter``: its CRC in byte 0; the
+        frame's counter advances."""
+        data = e2e.protected(payload, frame.data_id)
+        self._tx_counter[frame.frame_id] = (counter + 1) % e2e.COUNTER_MODULO
+        # can.Message(arbitration_id=frame_id, is_extended_id=False, data=data), its parameters by position
+        return _Message(0.0, frame.frame_id, False, False, False, None, None, data)
 
     def _checked_frame(self, msg: can.Message) -> _Frame:
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
@@ -482,11 +567,19 @@ def _build_frame(db, frame_type: type, name: str, layout) -> _Frame:
     fields = tuple(_Field(name, field, message.get_signal_by_name(signal), kind,
                           unit_of(message.get_signal_by_name(signal).unit))
                    for field, signal, kind in layout)
+    by_name = {f.name: f for f in fields}
+    try:  # the hot path's field values come in the dataclass's order
+        value_fields = tuple(by_name[f.name] for f in dataclasses.fields(frame_type))
+    except KeyError as exc:
+        raise ValueError(f"codec layout of {name}: no signal for field {exc}") from None
     mapped = {f.signal.name for f in fields} | set(header)
     unmapped = {s.name for s in message.signals} - mapped
     if unmapped:
         raise ValueError(f"DBC message {name}: signals {sorted(unmapped)} have no codec field")
-    return _Frame(frame_type, message, CompiledMessage(message), int(data_id.value), fields)
+    packer = CompiledMessage(message)
+    decode_values, encode_values, _ = compile_values_codec(name, packer, int(data_id.value), value_fields)
+    return _Frame(frame_type, message, packer, int(data_id.value), fields, decode_values, encode_values,
+                  message.frame_id, value_fields)
 
 
 def _signal_values(frame: _Frame, value) -> dict:

@@ -28,6 +28,13 @@ def protect(payload: bytes, data_id: int) -> bytes:
     return bytes(buffer)
 
 
+def protected(payload: bytes, data_id: int) -> bytearray:
+    """:func:`protect` into a new bytearray (what a can.Message holds), one copy fewer."""
+    buffer = bytearray(payload)
+    e2e_p01_protect(buffer, data_id, data_id_mode=E2E_P01_DATAID_BOTH, increment_counter=False)
+    return buffer
+
+
 def crc_is_valid(payload: bytes, data_id: int) -> bool:
     """True when byte 0 is the profile-1 CRC of the payload under ``data_id``."""
     return e2e_p01_check(bytearray(payload), data_id, data_id_mode=E2E_P01_DATAID_BOTH)
@@ -64,6 +71,15 @@ class CounterCheck:
                                   lost=delta - 1, tolerated=self.max_lost)
         if delta > 1:
             self.lost[frame_id] = self.lost.get(frame_id, 0) + delta - 1
+
+    def accept_next(self, frame_id: int, counter: int) -> bool:
+        """The common case of :meth:`check`, taken at once: ``counter`` is the last one plus 1
+        (True, and it is the last now). False changes nothing; :meth:`check` then decides."""
+        last = self._last.get(frame_id)
+        if last is not None and (counter - last) % COUNTER_MODULO == 1:
+            self._last[frame_id] = counter
+            return True
+        return False
 
     def reset(self, frame_id: int | None = None) -> None:
         """Forget the last counter of one frame id (or of all): the next frame resynchronises."""

@@ -11,6 +11,11 @@ What the assembler refuses (raising :class:`SampleMismatchError`, the sample is 
   matching index and an in-sequence alive counter (possible once in 3072 samples: 256 index
   values times the counter's window) fills a slot before the genuine frame arrives; the genuine
   frame then conflicts and the sample is refused instead of being computed from mixed data.
+
+Two ways in, one logic: :meth:`SampleAssembler.add` takes decoded frame values (the dataclasses),
+:meth:`SampleAssembler.add_values` a frame's kind and its field values as a tuple (what
+:meth:`BenchCodec.values_decoder <dbc.codec.BenchCodec.values_decoder>` gives: the firmware's hot
+path, which builds no frame objects).
 """
 
 from __future__ import annotations
@@ -24,6 +29,11 @@ from dbc.frames import (
     TransducerSample,
 )
 
+# Sensor frame kinds, in send order; a frame's field values start with its sample index.
+HYDRAULIC, MOTION, FORCE = 0, 1, 2
+KIND_OF = {SensorHydraulic: HYDRAULIC, SensorMotion: MOTION, SensorForce: FORCE}
+_NAMES = ("SensorHydraulic", "SensorMotion", "SensorForce")
+
 
 def index_low(frame) -> int:
     """The low 8 bits of a sensor frame's sample index."""
@@ -32,13 +42,24 @@ def index_low(frame) -> int:
     return frame.sample_index_low % SAMPLE_INDEX_LOW_MODULO
 
 
+def _values(frame) -> tuple:
+    """A sensor frame's field values in its dataclass order (sample index first)."""
+    if isinstance(frame, SensorHydraulic):
+        return frame.sample_index_low, frame.p_a, frame.p_b, frame.p_s
+    if isinstance(frame, SensorMotion):
+        return frame.sample_index_low, frame.x_p, frame.v_p, frame.x_v
+    return frame.sample_index, frame.f_cell, frame.p_t
+
+
 class SampleAssembler:
     """Feed it every decoded sensor frame; it returns the sample when its SensorForce arrives."""
 
+    __slots__ = ("_low", "_hydraulic", "_motion", "_conflict")
+
     def __init__(self):
         self._low: int | None = None  # index (mod 256) of the partial sample
-        self._hydraulic: SensorHydraulic | None = None
-        self._motion: SensorMotion | None = None
+        self._hydraulic: tuple | None = None  # (index low, p_a, p_b, p_s)
+        self._motion: tuple | None = None  # (index low, x_p, v_p, x_v)
         self._conflict: str | None = None
 
     @property
@@ -48,46 +69,63 @@ class SampleAssembler:
 
     def conflicts_with(self, frame) -> bool:
         """True if ``frame`` would fill a slot of the partial sample that is already filled."""
-        if self._low is None or index_low(frame) != self._low:
+        return self.conflicts(KIND_OF.get(type(frame), FORCE), index_low(frame))
+
+    def conflicts(self, kind: int, low: int) -> bool:
+        """:meth:`conflicts_with` for a frame of ``kind`` and sample index ``low`` (mod 256)."""
+        if self._low is None or low != self._low:
             return False
-        return (isinstance(frame, SensorHydraulic) and self._hydraulic is not None) or (
-            isinstance(frame, SensorMotion) and self._motion is not None)
+        return (kind == HYDRAULIC and self._hydraulic is not None) or (kind == MOTION and self._motion is not None)
 
     def add(self, frame) -> TransducerSample | None:
-        low = index_low(frame)
+        values = self.add_values(KIND_OF.get(type(frame), FORCE), index_low(frame), _values(frame))
+        if values is None:
+            return None
+        k, p_a, p_b, p_s, p_t, x_p, v_p, x_v, f_cell = values
+        return TransducerSample(sample_index=k, p_a=p_a, p_b=p_b, p_s=p_s, p_t=p_t, x_p=x_p, v_p=v_p,
+                                x_v=x_v, f_cell=f_cell)
+
+    def add_values(self, kind: int, low: int, values: tuple) -> tuple | None:
+        """:meth:`add` of a frame given as its kind, its index mod 256 and its field values: the
+        complete sample as (k, p_a, p_b, p_s, p_t, x_p, v_p, x_v, f_cell) (TransducerSample's
+        order), or None while it is incomplete; SampleMismatchError as :meth:`add`."""
         if self._low is not None and low != self._low:
             interrupted = self._low
             self.clear()
-            if not isinstance(frame, SensorForce):
-                self._start(frame, low)
-            raise SampleMismatchError(type(frame).__name__, f"a frame of sample ...{low} while sample "
-                                                            f"...{interrupted} was incomplete", kind="interrupted")
-        if isinstance(frame, (SensorHydraulic, SensorMotion)):
-            if self.conflicts_with(frame):
-                self._conflict = type(frame).__name__
+            if kind != FORCE:
+                self._start(kind, low, values)
+            raise SampleMismatchError(_NAMES[kind], f"a frame of sample ...{low} while sample "
+                                                    f"...{interrupted} was incomplete", kind="interrupted")
+        if kind != FORCE:  # (the _low test of conflicts() holds here: _low is None or low)
+            if kind == HYDRAULIC:
+                if self._low is not None and self._hydraulic is not None:
+                    self._conflict = _NAMES[kind]
+                else:
+                    self._low, self._hydraulic = low, values
+            elif self._low is not None and self._motion is not None:
+                self._conflict = _NAMES[kind]
             else:
-                self._start(frame, low)
+                self._low, self._motion = low, values
             return None
         hydraulic, motion, conflict = self._hydraulic, self._motion, self._conflict
         self.clear()
-        k = frame.sample_index
+        k = values[0]
         if conflict:
             raise SampleMismatchError("SensorForce", f"sample {k}: two {conflict} frames (a replayed "
                                                      f"or repeated frame); sample dropped", kind="conflict")
-        missing = [name for name, part in (("SensorHydraulic", hydraulic), ("SensorMotion", motion))
-                   if part is None]
-        if missing:
+        if hydraulic is None or motion is None:
+            missing = [name for name, part in (("SensorHydraulic", hydraulic), ("SensorMotion", motion))
+                       if part is None]
             raise SampleMismatchError("SensorForce", f"sample {k}: no {' and '.join(missing)}")
-        return TransducerSample(sample_index=k, p_a=hydraulic.p_a, p_b=hydraulic.p_b,
-                                p_s=hydraulic.p_s, p_t=frame.p_t, x_p=motion.x_p,
-                                v_p=motion.v_p, x_v=motion.x_v, f_cell=frame.f_cell)
+        return (k, hydraulic[1], hydraulic[2], hydraulic[3], values[2], motion[1], motion[2], motion[3],
+                values[1])
 
-    def _start(self, frame, low: int) -> None:
+    def _start(self, kind: int, low: int, values: tuple) -> None:
         self._low = low
-        if isinstance(frame, SensorHydraulic):
-            self._hydraulic = frame
+        if kind == HYDRAULIC:
+            self._hydraulic = values
         else:
-            self._motion = frame
+            self._motion = values
 
     def clear(self) -> None:
         """Drop the partial sample (after a bad frame or a restart)."""

@@ -7,6 +7,7 @@ import os
 import sys
 
 from firmware_py.controller_config import DEFAULT_CONTROLLER_CONFIG, ConfigError, load_controller_config
+from firmware_py.node import HOT_MARGIN_S
 
 
 def _parse_change(text: str) -> tuple[str, object]:
@@ -49,6 +50,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--fixed-point", action="store_true", help="the integer control law")
     parser.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority in real time (1..99)")
     parser.add_argument("--cpu", type=int, help="pin the loop to this CPU (real time)")
+    parser.add_argument("--hot-margin-us", type=float, default=HOT_MARGIN_S * 1e6,
+                        help="real time: poll the bus without sleeping from this long before a sample is due "
+                             "(0: always wait in the bus; default %(default)g)")
+    parser.add_argument("--samples", type=int, help="answer the samples 0 .. SAMPLES-1, then stop as on SIGTERM "
+                                                     "(a run of known length; default: until a signal)")
     parser.add_argument("--stats", help="write the run's figures (JSON) here at exit")
     return parser
 
@@ -90,7 +96,9 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as exc:
             print(f"firmware: error: --priority: {exc}", file=sys.stderr)
             return 2
-    node = FirmwareNode(bus, config, mode=args.mode, fixed_point=args.fixed_point)
+    hot = args.hot_margin_us * 1e-6 if args.hot_margin_us > 0.0 else None
+    node = FirmwareNode(bus, config, mode=args.mode, fixed_point=args.fixed_point, hot_margin_s=hot,
+                        stop_after=args.samples)
     try:
         with no_gc_pauses():
             status = node.run()

@@ -36,6 +36,7 @@ import math
 from dataclasses import dataclass
 
 from firmware_py.controller_config import ControllerConfig
+from firmware_py.records import record_maker
 
 FAULT_NONE = 0
 FAULT_NOT_FINITE = 1  # a NaN or infinity in the sample or the reference
@@ -80,6 +81,11 @@ def faulted_output(code: int) -> ControlOutput:
     """The safe output of a latched fault: u_v = 0, everything else 0."""
     return ControlOutput(u_v=0.0, u_unsat=0.0, f_fb=0.0, error=0.0, q_ref=0.0, q_ff=0.0,
                          integrator=0.0, branch=BRANCH_NONE, saturated=False, fault=code)
+
+
+# ControlOutput(u_v, u_unsat, f_fb, error, q_ref, q_ff, integrator, branch, saturated, fault), the
+# same record built 3x faster: the step builds one per period.
+_output = record_maker(ControlOutput)
 
 
 class ValveCompensator:
@@ -168,7 +174,7 @@ class ForceController:
         """One period: the sample and the reference F_ref [N] (its rate [N/s]) -> u_v and info."""
         if self.fault:
             return faulted_output(self.fault)
-        fault = self._check(sample, f_ref, f_ref_rate)
+        fault = input_fault(self._lim, sample, f_ref, f_ref_rate)
         if fault:
             self.fault = fault
             self.u_prev = 0.0
@@ -186,9 +192,7 @@ class ForceController:
         integrator = integral + self.dt * self._kt * (u_v - u_unsat)
         self.integrator = 1.0 if integrator > 1.0 else (-1.0 if integrator < -1.0 else integrator)
         self.u_prev = u_v
-        return ControlOutput(u_v=u_v, u_unsat=u_unsat, f_fb=f_fb, error=error, q_ref=0.0, q_ff=0.0,
-                             integrator=self.integrator, branch=BRANCH_NONE,
-                             saturated=u_v != u_unsat, fault=FAULT_NONE)
+        return _output(u_v, u_unsat, f_fb, error, 0.0, 0.0, self.integrator, BRANCH_NONE, u_v != u_unsat, FAULT_NONE)
 
     def _flow_step(self, s: SensorSample, f_ref: float, f_ref_rate: float, f_fb: float,
                    error: float) -> ControlOutput:
@@ -213,7 +217,7 @@ class ForceController:
         integral = self.integrator + self.dt * self._ki * error
         q_ref = q_ff + self._kp * error + integral
 
-        q_full = comp.full_open_flow(dp)
+        q_full = comp.k_vc * math.sqrt(dp)  # comp.full_open_flow(dp)
         u_unsat = q_ref / q_full
         if u_unsat > 1.0:
             u_v, q_sat = 1.0, q_full
@@ -224,9 +228,7 @@ class ForceController:
         integrator = integral + self.dt * self._kt * (q_sat - q_ref)
         self.integrator = q_full if integrator > q_full else (-q_full if integrator < -q_full else integrator)
         self.u_prev = u_v
-        return ControlOutput(u_v=u_v, u_unsat=u_unsat, f_fb=f_fb, error=error, q_ref=q_ref,
-                             q_ff=q_ff, integrator=self.integrator, branch=branch,
-                             saturated=u_v != u_unsat, fault=FAULT_NONE)
+        return _output(u_v, u_unsat, f_fb, error, q_ref, q_ff, self.integrator, branch, u_v != u_unsat, FAULT_NONE)
 
     def feed_forward(self, x_p: float, v_p: float, f_ref_rate: float,
                      flow_ratio: float | None = None) -> float:

@@ -14,6 +14,14 @@ BenchCommand for 0.5 s; lockstep: 3 missing sample indices, or a peer silent for
 code says what happened in the silent interval: nothing arrived (timeout), frames failed their
 CRC or counter (e2e), frames were stale or conflicting (sample_sequence); a reading outside its
 DBC range with a valid CRC is sensor_range at once.
+
+The per-sample path builds no frame objects: a sensor frame that passes its checks is decoded by
+the codec's generated decoder straight to its field values (dbc/frame_values.py; any other frame,
+and any frame that decoder refuses, takes the full decode, which names the failed check), joined
+by the assembler as tuples, and the sample's SensorSample, ValveCommand and message are built
+once. A node that wants its command out first sets ``defer_follow_up``: a sample's answer is then
+the ValveCommand alone, and :meth:`FirmwareFrames.follow_up` gives the frames that follow it
+(power, statuses, timing), the same frames in the same order as without.
 """
 
 from __future__ import annotations
@@ -45,13 +53,14 @@ from dbc.frames import (
     LoopTiming,
     SupervisorStatus,
 )
-from dbc.sample_assembly import index_low
+from dbc.sample_assembly import KIND_OF
 from dbc.vocabulary import BenchState, FaultCode, PowerLevel, name_of
 from firmware_py.bench_states import Event
 from firmware_py.controller_config import ControllerConfig
 from firmware_py.detectors import mask
 from firmware_py.force_loop import SensorSample
 from firmware_py.loop_timing import LoopTimingHistogram
+from firmware_py.records import record_maker
 from firmware_py.supervisor import Supervisor
 
 SENSOR_TIMEOUT_PERIODS = 3  # no valid sample for 3 periods -> fault
@@ -64,6 +73,9 @@ IDLE_STATUS_S = 0.1  # at least this often, also without samples
 LOCKSTEP_PEER_TIMEOUT_S = 5.0  # lockstep: only a dead peer is a timeout
 BENCH_PC_TIMEOUT_S = 0.5  # five BenchCommand periods
 LOG_FIRST_ERRORS, LOG_EVERY_ERRORS = 20, 1000
+
+_sensor_sample = record_maker(SensorSample)  # SensorSample(*readings), built 2-3x faster
+_valve_command = record_maker(ValveCommand)  # ValveCommand(u_v, enable, sample_index)
 
 
 def sensors_of(sample: TransducerSample) -> SensorSample:
@@ -103,7 +115,7 @@ class FirmwareFrames:
         self.stats = dict(frames_in=0, accepted=0, ignored=0, crc_errors=0, range_errors=0, counter_errors=0,
                           unknown_frames=0, stale_frames=0, conflicts=0, frame_errors=0,
                           incomplete_samples=0, stale_samples=0, repeats=0, bench_errors=0)
-        self._bad_sensor = {"e2e": 0, "sequence": 0}  # since the last good sample
+        self._bad_e2e = self._bad_sequence = 0  # sensor frames failing E2E / out of sequence since the last good sample
         self._bad_bench = 0  # BenchCommand frames failing their checks since the last good one
         self._last_sample_time = now
         self._last_bench_time = now
@@ -117,6 +129,13 @@ class FirmwareFrames:
                                force: mask("f_cell", "p_t")}
         self._sensor_ids = set(self._frame_sensors)
         self._bench_id = self.codec.frame_id(BenchCommand)
+        # The hot path: per sensor frame id, its kind and the codec's decoder straight to its values.
+        self._sensor_path = {self.codec.frame_id(t): (KIND_OF[t], self.codec.values_decoder(t))
+                             for t in SENSOR_FRAME_TYPES}
+        self._counter_is_next = self.codec.counter_check_fast
+        self._encode_valve = self.codec.values_encoder(ValveCommand)
+        self.defer_follow_up = False  # True: a sample's answer is its command; follow_up() the rest
+        self._follow_up_due = False
 
     @property
     def state(self) -> BenchState:
@@ -126,6 +145,11 @@ class FirmwareFrames:
     def on_message(self, msg: can.Message, now: float) -> list[can.Message]:
         """One received frame -> the frames to send in answer (often none)."""
         self.stats["frames_in"] += 1
+        sensor = self._sensor_path.get(msg.arbitration_id)
+        if sensor is not None:
+            values = sensor[1](msg)
+            if values is not None:  # a sensor frame that passed every check of decode
+                return self._on_sensor_values(msg, sensor[0], values, now)
         try:
             frame = self.codec.decode(msg, check_counter=False)
         except SignalRangeError as exc:
@@ -135,7 +159,7 @@ class FirmwareFrames:
         except FrameError as exc:
             return self._rejected(msg, exc, "unknown_frames", now)
         if isinstance(frame, SENSOR_FRAME_TYPES):
-            return self._on_sensor_frame(msg, frame, now)
+            return self._on_sensor_values(msg, KIND_OF[type(frame)], self.codec.field_values(frame), now)
         if isinstance(frame, (BenchCommand, BenchReference)):
             try:
                 self.codec.check_counter(msg)
@@ -164,74 +188,93 @@ class FirmwareFrames:
                     self.sup.fault(FaultCode.SENSOR_RANGE, str(exc), now)
                     return self._safe_now()
             else:
-                self._bad_sensor["e2e"] += 1
+                self._bad_e2e += 1
         elif msg.arbitration_id == self._bench_id:
             self._bad_bench += 1
             self.stats["bench_errors"] += 1
         return []
 
-    def _on_sensor_frame(self, msg: can.Message, frame, now: float) -> list[can.Message]:
-        low = index_low(frame)
+    def _on_sensor_values(self, msg: can.Message, kind: int, values: tuple, now: float) -> list[can.Message]:
+        """A sensor frame that passed its CRC and range checks, as its kind and field values."""
+        stats = self.stats
+        low = values[0] % SAMPLE_INDEX_LOW_MODULO
         if self.last_index is not None:
             repeat = low == self.last_index % SAMPLE_INDEX_LOW_MODULO
             ahead = (low - self.last_index - 1) % SAMPLE_INDEX_LOW_MODULO
             if not repeat and ahead > MAX_AHEAD:
-                self.stats["stale_frames"] += 1
-                self.stats["frame_errors"] += 1
-                self._bad_sensor["sequence"] += 1
+                stats["stale_frames"] += 1
+                stats["frame_errors"] += 1
+                self._bad_sequence += 1
                 return []
-        if self.assembler.conflicts_with(frame):
-            self.stats["conflicts"] += 1
-            self.stats["frame_errors"] += 1
-            self._bad_sensor["sequence"] += 1
-            self.assembler.add(frame)  # marks the sample: it will be refused
+        assembler = self.assembler
+        if assembler.conflicts(kind, low):
+            stats["conflicts"] += 1
+            stats["frame_errors"] += 1
+            self._bad_sequence += 1
+            assembler.add_values(kind, low, values)  # marks the sample: it will be refused
             return []
-        try:
-            self.codec.check_counter(msg)
-        except E2ECounterError as exc:
-            return self._rejected(msg, exc, "counter_errors", now)
-        self.stats["accepted"] += 1
-        if self.assembler.empty:
+        if not self._counter_is_next(msg.arbitration_id, msg.data[1] & 0x0F):  # else: the full check
+            try:
+                self.codec.check_counter(msg)
+            except E2ECounterError as exc:
+                return self._rejected(msg, exc, "counter_errors", now)
+        stats["accepted"] += 1
+        if assembler.empty:
             self.sample_started_at = msg.timestamp
         try:
-            sample = self.assembler.add(frame)
+            sample = assembler.add_values(kind, low, values)
         except SampleMismatchError as exc:
-            self.stats["incomplete_samples"] += 1
+            stats["incomplete_samples"] += 1
             if exc.kind == "conflict":
-                self._bad_sensor["sequence"] += 1
+                self._bad_sequence += 1
             self.sample_started_at = None
-            if self.stats["incomplete_samples"] <= LOG_FIRST_ERRORS:
+            if stats["incomplete_samples"] <= LOG_FIRST_ERRORS:
                 print(f"firmware: dropped a sample: {exc}", file=self.log)
             return []
         if sample is None:
             return []
         return self._on_sample(sample, now)
 
-    def _on_sample(self, sample: TransducerSample, now: float) -> list[can.Message]:
-        index = self._unwrap(sample.sample_index)
+    def _on_sample(self, sample: tuple, now: float) -> list[can.Message]:
+        """A complete sample (k, p_a, p_b, p_s, p_t, x_p, v_p, x_v, f_cell) -> its answer."""
+        k, p_a, p_b, p_s, p_t, x_p, v_p, x_v, f_cell = sample
+        index = self._unwrap(k)
         if self.last_index is not None and index == self.last_index:
             self.stats["repeats"] += 1
             self.sample_started_at = None
-            return [self._encode(self.last_command)]  # a repeat: same answer, no second step
-        out: list[can.Message] = []
+            return [self._encode_command(self.last_command)]  # a repeat: same answer, no second step
         if self.last_index is not None:
             gap = index - self.last_index - 1
             if gap < 0:
                 self.stats["stale_samples"] += 1
-                self._bad_sensor["sequence"] += 1
+                self._bad_sequence += 1
                 self.sample_started_at = None
                 return []
             if gap >= SENSOR_TIMEOUT_PERIODS and self.sup.machine.loop_closed:
                 self.sup.fault(self._sensor_cause(), f"{gap} sensor samples missing before sample {index}", now)
         self.last_index = index
         self._last_sample_time = now
-        self._bad_sensor = {"e2e": 0, "sequence": 0}
+        self._bad_e2e = self._bad_sequence = 0
         self.samples += 1
-        command = self.sup.on_sample(sensors_of(sample), now)
-        self.last_command = ValveCommand(u_v=command.u_v, enable=command.enable, sample_index=sample.sample_index)
-        out.append(self._encode(self.last_command))
-        out += self._power_if_changed()
-        if self.samples % STATUS_EVERY_SAMPLES == 0 or self.sup.state != self._state_sent:
+        command = self.sup.on_sample(_sensor_sample(p_a, p_b, p_s, p_t, x_p, v_p, x_v, f_cell), now)
+        self.last_command = _valve_command(command.u_v, command.enable, k)
+        out = [self._encode_command(self.last_command)]
+        if self.defer_follow_up:
+            self._follow_up_due = True
+            return out
+        return out + self._after_command(now)
+
+    def follow_up(self, now: float) -> list[can.Message]:
+        """With ``defer_follow_up``: the frames that follow the command just answered (power,
+        statuses, timing), to send right after it; [] if there are none pending."""
+        if not self._follow_up_due:
+            return []
+        self._follow_up_due = False
+        return self._after_command(now)
+
+    def _after_command(self, now: float) -> list[can.Message]:
+        out = self._power_if_changed()
+        if self.samples % STATUS_EVERY_SAMPLES == 0 or self.sup.machine.state != self._state_sent:
             out += self._statuses(now)
         if self.samples % SLOW_EVERY_SAMPLES == 0:
             out += self._slow(now)
@@ -275,9 +318,9 @@ class FirmwareFrames:
 
     # -- frames out ----------------------------------------------------------------------------------
     def _sensor_cause(self) -> FaultCode:
-        if self._bad_sensor["e2e"]:
+        if self._bad_e2e:
             return FaultCode.SENSOR_E2E
-        if self._bad_sensor["sequence"]:
+        if self._bad_sequence:
             return FaultCode.SAMPLE_SEQUENCE
         return FaultCode.SENSOR_TIMEOUT
 
@@ -286,7 +329,7 @@ class FirmwareFrames:
         index); also the answer to a repeat of the last sample."""
         index = 0 if self.last_index is None else self.last_index % SAMPLE_INDEX_MODULO
         self.last_command = ValveCommand(u_v=0.0, enable=False, sample_index=index)
-        return [self._encode(self.last_command)] + self._power_if_changed() + self._statuses(0.0)
+        return [self._encode_command(self.last_command)] + self._power_if_changed() + self._statuses(0.0)
 
     def _power_if_changed(self) -> list[can.Message]:
         if self.sup.power == self._power_sent or not self._commands_power():
@@ -342,6 +385,14 @@ class FirmwareFrames:
             if isinstance(value, ValveCommand):
                 return self.codec.encode(ValveCommand(u_v=0.0, enable=False, sample_index=value.sample_index))
             raise
+
+    def _encode_command(self, command: ValveCommand) -> can.Message:
+        """:meth:`_encode` of a ValveCommand, through the codec's hot path (the same message)."""
+        try:
+            return self._encode_valve((command.u_v, command.enable, command.sample_index))
+        except EncodeError as exc:  # refused by the DBC's strict encoding: never a wrong value
+            print(f"firmware: cannot encode ValveCommand: {exc}", file=self.log)
+            return self.codec.encode(ValveCommand(u_v=0.0, enable=False, sample_index=command.sample_index))
 
     def _unwrap(self, wire_index: int) -> int:
         if self.last_index is None:

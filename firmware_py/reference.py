@@ -8,13 +8,16 @@ feed-forward (Q_ff = -A_A x_p' + F_ref' / (A_A C_H), from eq 4.31) needs it. Aft
 
 ``start_from(f_measured)`` returns a new reference that starts at the measured force and blends
 into this one (a raised-cosine blend), so that switching the loop on does not kick the bench.
-Pure Python floats, no clock, no I/O: the same reference runs in the firmware.
+Pure Python floats, no clock, no I/O: the same reference runs in the firmware. A reference is
+immutable, so what ``value`` needs beyond ``k`` (its length, a bumpless start's inner value at
+k = 0) is computed once, on first use.
 """
 
 from __future__ import annotations
 
 import bisect
 import csv
+import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -89,12 +92,21 @@ class Reference:
 
     def value(self, k: int) -> tuple[float, float]:
         """(f_ref [N], f_ref_rate [N/s]) at sample k >= 0; held after the end."""
-        if isinstance(k, bool) or not isinstance(k, int) or k < 0:
+        if (type(k) is not int and (isinstance(k, bool) or not isinstance(k, int))) or k < 0:
             raise ValueError(f"sample index must be an integer >= 0, got {k!r}")
-        n = self.length
+        return self._held(k)
+
+    def _held(self, k: int) -> tuple[float, float]:
+        """:meth:`value` of a sample index already checked."""
+        n = self._length
         if n is not None and k >= n:
             return self._at(max(n - 1, 0))[0], 0.0
         return self._at(k)
+
+    @functools.cached_property
+    def _length(self) -> int | None:
+        """``length``, once (the reference is immutable)."""
+        return self.length
 
     def start_from(self, f_measured: float, *, blend_s: float | None = None) -> "BumplessStart":
         """This reference, starting at ``f_measured`` [N] and blending into it over ``blend_s`` [s]."""
@@ -312,9 +324,14 @@ class BumplessStart(Reference):
     def blend_s(self) -> float:
         return self.blend
 
+    @functools.cached_property
+    def _inner_start(self) -> float:
+        """The inner reference's value at k = 0, once."""
+        return self.inner.value(0)[0]
+
     def _at(self, k: int) -> tuple[float, float]:
-        f, rate = self.inner.value(k)
-        shift = self.f_start - self.inner.value(0)[0]
+        f, rate = self.inner._held(k)  # inner.value(k); k is checked
+        shift = self.f_start - self._inner_start
         if self.blend <= 0.0:
             return (f + shift, rate) if k == 0 else (f, rate)
         w, dw_ds = _raised_cosine(k * self.dt / self.blend)

@@ -134,14 +134,16 @@ class SafetyConfig:
     loop_health: LoopHealth
 
 
-def _limit_keys(name: str, unit: str, scale: float, lower, upper, persistence: int, action: str,
+def _limit_keys(name: str, unit: str, scale: float, lower, upper, persistence: int | None, action: str,
                 *, lo: float, hi: float, sides=("lower", "upper"), lower_action: str | None = None
                 ) -> tuple[Key, ...]:
-    """persistence_samples, action (both sides), lower_action / upper_action (one side), and
-    lower_<unit> / upper_<unit> (a side whose default is None is off unless the file gives it)."""
+    """persistence_samples (unless None: a time limit), action (both sides), lower_action /
+    upper_action (one side), and lower_<unit> / upper_<unit> (a side whose default is None is off
+    unless the file gives it)."""
     base = f"safety.{name}"
-    keys = [Key(f"{base}.persistence_samples", low=1, high=100000, default=persistence, integer=True),
-            Key(f"{base}.action", choices=ACTIONS, default=action)]
+    keys = [Key(f"{base}.action", choices=ACTIONS, default=action)]
+    if persistence is not None:
+        keys.append(Key(f"{base}.persistence_samples", low=1, high=100000, default=persistence, integer=True))
     for side, default in (("lower", lower), ("upper", upper)):
         if side not in sides:
             continue
@@ -184,7 +186,7 @@ KEYS: tuple[Key, ...] = (
                  lower_action="indicate"),
     *_limit_keys("p_s", "bar", BAR, None, 290.0, 2, "interlock", lo=-10 * BAR, hi=1e4 * BAR),
     *_limit_keys("tracking_error", "kn", KN, None, 20.0, 100, "stop", lo=0.0, hi=1e6 * KN, sides=("upper",)),
-    *_limit_keys("valve_saturation", "s", 1.0, None, 1.0, 1, "stop", lo=0.0, hi=3600.0, sides=("upper",)),
+    *_limit_keys("valve_saturation", "s", 1.0, None, 1.0, None, "stop", lo=0.0, hi=3600.0, sides=("upper",)),
     *_check_keys("cell_plausibility", "kn", KN, 10.0, 3, "interlock", hi=1e6 * KN),
     _samples("safety.frozen_sensor.samples", 100),
     Key("safety.frozen_sensor.min_valve", low=0.0, high=1.0, default=0.02),
@@ -229,7 +231,7 @@ def _limit(v: dict, name: str, unit: str) -> Limit:
     base = f"safety.{name}"
     both = v[f"{base}.action"]
     return Limit(lower=v.get(f"{base}.lower_{unit}"), upper=v.get(f"{base}.upper_{unit}"),
-                 persistence=v[f"{base}.persistence_samples"],
+                 persistence=v.get(f"{base}.persistence_samples", 1),
                  lower_action=_ACTION[v.get(f"{base}.lower_action") or both],
                  upper_action=_ACTION[v.get(f"{base}.upper_action") or both])
 

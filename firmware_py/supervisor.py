@@ -12,12 +12,18 @@ Per sample, in this order (firmware_py/SAFETY.md has the whole story):
    action's reaction starts at once (so the command of *this* sample is already the safe one);
 5. the command: the force law (or the position hold) at the setpoint, shaped by the soft position
    limits, guarded; u_v = 0 with the driver disabled whenever the loop is open.
+
+The per-sample path reads the state machine's state directly, checks the readings against their
+rails in one pass, keeps the required-readings masks cached and builds one Inputs (reused) and
+one Command per sample.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
+from operator import attrgetter, lt
 
 from dbc.frames import BenchCommand, BenchReference
 from dbc.vocabulary import BenchState, FaultCode, PowerLevel, RefusalReason, Request, TripAction
@@ -25,6 +31,7 @@ from firmware_py import detectors as det
 from firmware_py.bench_states import BenchStateMachine, Event
 from firmware_py.controller_config import ControllerConfig
 from firmware_py.force_loop import FAULT_NONE, ControlOutput, SensorSample, feedback_force, make_controller
+from firmware_py.records import record_maker
 from firmware_py.reference import Reference, _raised_cosine
 from firmware_py.reference_programs import ReferenceSelectionError, reference_from_bench
 
@@ -40,8 +47,11 @@ COMM_ACTIONS = {
 }
 _POWER = {"off": PowerLevel.OFF, "low": PowerLevel.LOW, "high": PowerLevel.HIGH}
 S = BenchState
+_LOOP_CLOSED = (S.HOLD, S.ACTIVE, S.FAULT_REACTION, S.FAULT_HOLD)
+_TRACKING = (S.HOLD, S.ACTIVE)
 
 
+@functools.cache
 def required_readings(law: str, switch: str, feedback: str) -> int:
     """Inputs.invalid bits of the readings the law and the safety functions need to close the
     loop: the feedback, what the compensator and the feed-forward read, x_p and v_p (soft limits,
@@ -64,6 +74,9 @@ class Command:
     f_ref: float  # the setpoint of this sample [N] (0 with the loop open)
 
 
+_command = record_maker(Command)  # Command(u_v, enable, output, f_ref), built 2-3x faster
+
+
 @dataclass(frozen=True, slots=True)
 class TripRecord:
     code: int
@@ -79,8 +92,13 @@ class Supervisor:
     def __init__(self, config: ControllerConfig, rails: dict[str, tuple[float, float]], *,
                  fixed_point: bool = False, now: float = 0.0, log=None):
         self.base_config = config
-        self.config = config
+        self._use_config(config)
         self.rails = rails
+        names = tuple(rails)  # the readings checked against their rails, in one pass
+        self._readings = attrgetter(*names) if len(names) > 1 else (lambda s: (getattr(s, names[0]),))
+        self._rail_lo = tuple(lo for lo, _ in rails.values())
+        self._rail_hi = tuple(hi for _, hi in rails.values())
+        self._rail_bits = tuple(1 << det.SENSOR_BITS[name] for name in names)
         self.fixed_point = fixed_point
         self.log = log
         self.machine = BenchStateMachine(now)
@@ -116,6 +134,7 @@ class Supervisor:
         self._power_request = PowerLevel.OFF
         self._power_blocked: PowerLevel | None = None
         self._reset_prev = False
+        self._seen_enable_low = False  # the loop arms only on a rising Enable this process has seen
         self._sample_ok_since_fault = False
         self._inputs = det.Inputs(s=None)
         self._build_detectors(config)
@@ -133,9 +152,17 @@ class Supervisor:
         self.flow = det.FlowBalance(config)
         self.saturation = det.ValveSaturation(config)
         # Evaluation order = first-out order within one sample: the most specific cause first.
-        self.detectors = [self.specimen_break, self.supply, self.order, *self.limits, self.spool,
+        self.detectors = [self.specimen_break, self.supply, self.order, det.LimitDetectors(self.limits), self.spool,
                           self.motion, self.frozen, self.cell, self.saturation, self.flow]
         self.supply.command(self.power)
+
+    def _use_config(self, config: ControllerConfig) -> None:
+        """The controller configuration in force, and the constants the sample path takes from it."""
+        self.config = config
+        self._cell_feedback = config.feedback == "cell"  # feedback_force's choice and constants
+        self._area_a, self._area_b, self._alpha = config.area_a, config.area_b, config.alpha
+        sl = config.safety.soft_limits
+        self._soft_limits = (sl.envelope, sl.zone, sl.braking_time)
 
     @property
     def state(self) -> BenchState:
@@ -147,6 +174,8 @@ class Supervisor:
         except a reset, which is decided now."""
         self._request_cmd = cmd
         requested = S.DISABLED if not cmd.enable else (S.HOLD if cmd.hold else S.ACTIVE)
+        if requested == S.DISABLED:
+            self._seen_enable_low = True
         if requested != self._requested:
             self._requested = requested
             if self._blocked is not None and requested != self._blocked:
@@ -159,7 +188,10 @@ class Supervisor:
         if cmd.reset_fault and not self._reset_prev:
             self._reset(now)
         self._reset_prev = cmd.reset_fault
-        if self.state == S.INIT and requested != S.DISABLED:  # pending until the first valid sample
+        if requested != S.DISABLED and not self._seen_enable_low:
+            self._refuse(Request.ENABLE, RefusalReason.NEEDS_ENABLE_EDGE, "this firmware arms only on an Enable "
+                         "it has seen rise: send Enable = 0 first (a restarted firmware stays DISABLED)")
+        elif self.state == S.INIT and requested != S.DISABLED:  # pending until the first valid sample
             self.refused = (Request.ENABLE, RefusalReason.NOT_READY)
 
     def on_bench_reference(self, ref: BenchReference) -> None:
@@ -224,7 +256,9 @@ class Supervisor:
             self._taper = None
             if action == TripAction.INTERLOCK:
                 self._set_power(PowerLevel.OFF)
-                self._power_blocked = self._power_request if self._power_request != PowerLevel.OFF else None
+                if self._power_request != PowerLevel.OFF:  # off until the request goes off once
+                    self._power_blocked = self._power_request
+                    self.refused = (Request.POWER_ON, RefusalReason.FAULT_LATCHED)
         elif action == TripAction.STOP:
             start = self.f_ref if not self.position_hold else self.last_force
             self._taper = (start, self.samples, max(1, round(self.config.safety.stop_taper_s / self.config.dt)))
@@ -238,7 +272,7 @@ class Supervisor:
         """Sample k (complete and in sequence) -> the valve command that answers it."""
         self.samples += 1
         self.invalid = self._invalid_readings(s)
-        if self.state == S.INIT:
+        if self.machine.state == S.INIT:
             if self.invalid:
                 if self._request_cmd is not None and self._requested != S.DISABLED:
                     self._refuse(Request.ENABLE, RefusalReason.NOT_READY, self._invalid_names())
@@ -246,24 +280,26 @@ class Supervisor:
             self.machine.fire(Event.SENSORS_VALID, now)
             if self.refused[1] == RefusalReason.NOT_READY:
                 self.refused = (Request.NONE, RefusalReason.NONE)
-        self.last_force = feedback_force(s, self.config)
+        # feedback_force(s, self.config), with the configuration's constants kept
+        self.last_force = s.f_cell if self._cell_feedback else self._area_a * (s.p_a - self._alpha * s.p_b)
         self._requests(s, now)
         x = self._inputs
-        x.s, x.f_fb, x.f_l = s, self.last_force, self.config.area_a * s.p_a - self.config.area_b * s.p_b
+        x.s, x.f_fb, x.f_l = s, self.last_force, self._area_a * s.p_a - self._area_b * s.p_b
         x.invalid, x.u_prev, x.saturated_prev = self.invalid, self._u_prev, self._saturated_prev
         x.power, x.supply_armed = self.power, self.supply.armed
         self._setpoint_inputs(x)
         present = 0
         for detector in self.detectors:
             code = detector.update(x)
-            present |= detector.present
-            if code:
+            while code:
                 self._trip(code, detector.action(code), self._detail(detector, code, s), now)
                 if self.machine.faulted:
                     self._setpoint_inputs(x)
+                code = detector.resume(x)
+            present |= detector.present
         self.present = present
         required = self._required()
-        if self.invalid & required and self.machine.loop_closed:
+        if self.invalid & required and self.machine.state in _LOOP_CLOSED:
             bad = [n for n in det.SENSOR_NAMES if self.invalid & required & det.mask(n)]
             finite = all(math.isfinite(getattr(s, n)) for n in bad)
             self._trip(FaultCode.SENSOR_RANGE if finite else FaultCode.NON_FINITE, TripAction.INTERLOCK,
@@ -273,11 +309,13 @@ class Supervisor:
         return self._command(s, now)
 
     def _invalid_readings(self, s: SensorSample) -> int:
+        values = self._readings(s)
+        if all(map(lt, self._rail_lo, values)) and all(map(lt, values, self._rail_hi)):
+            return 0  # the common case, checked in C
         bits = 0
-        for name, (lo, hi) in self.rails.items():
-            v = getattr(s, name)
+        for v, lo, hi, b in zip(values, self._rail_lo, self._rail_hi, self._rail_bits):
             if not lo < v < hi:  # NaN fails too
-                bits |= 1 << det.SENSOR_BITS[name]
+                bits |= b
         return bits
 
     def _required(self) -> int:
@@ -285,15 +323,17 @@ class Supervisor:
         return required_readings(c.law, c.switch, c.feedback)
 
     def _setpoint_inputs(self, x: det.Inputs) -> None:
-        state = self.state
-        x.loop_closed = state in (S.HOLD, S.ACTIVE, S.FAULT_REACTION, S.FAULT_HOLD)
+        state = self.machine.state
+        x.loop_closed = state in _LOOP_CLOSED
         x.force_control = x.loop_closed and not self.position_hold
-        x.tracking = state in (S.HOLD, S.ACTIVE) and not self.position_hold
+        x.tracking = state in _TRACKING and not self.position_hold
+        x.powered = x.loop_closed or x.power != PowerLevel.OFF
         self.f_ref, self._f_ref_rate = self._setpoint() if x.loop_closed else (0.0, 0.0)
         x.f_ref = self.f_ref
+        x.tracking_error = abs(x.f_ref - x.f_fb)
 
     def _setpoint(self) -> tuple[float, float]:
-        state = self.state
+        state = self.machine.state
         if state == S.ACTIVE:
             return self.reference.value(self.samples - 1 - self.k0)
         if state == S.FAULT_REACTION and self._taper is not None:
@@ -304,11 +344,16 @@ class Supervisor:
 
     # -- requests and their guards ---------------------------------------------------------------
     def _requests(self, s: SensorSample, now: float) -> None:
-        self._power_requests()
+        if self._power_request != self.power:
+            self._power_requests()
         want = self._requested
         if self._request_cmd is None or (self._blocked is not None and want == self._blocked):
             return
-        state = self.state
+        if want != S.DISABLED and not self._seen_enable_low:
+            return
+        state = self.machine.state
+        if state == want:  # already there: every branch below would do nothing
+            return
         if want == S.DISABLED:
             if state in (S.HOLD, S.ACTIVE):
                 self._say("disabled by the bench PC; valve to 0")
@@ -318,7 +363,7 @@ class Supervisor:
             return
         if state == S.DISABLED and not self._enable(s, now):
             return
-        state = self.state
+        state = self.machine.state
         if want == S.ACTIVE and state == S.HOLD:
             self._activate(now)
         elif want == S.HOLD and state == S.ACTIVE:
@@ -369,7 +414,8 @@ class Supervisor:
             return False
         if config.feedback != self.config.feedback or config.law != self.config.law:
             self._build_detectors_keeping(config)
-        self.config, self.controller = config, controller
+        self._use_config(config)
+        self.controller = controller
         self.machine.fire(Event.ENABLE, now)
         self.refused = (Request.NONE, RefusalReason.NONE)
         self.position_hold = False
@@ -420,18 +466,18 @@ class Supervisor:
         self._u_prev, self._saturated_prev, self.last_output = 0.0, False, None
         self.soft_limit_active = False
         self.spool.commanded(0.0)
-        return Command(u_v=0.0, enable=False, output=None, f_ref=0.0)
+        return _command(0.0, False, None, 0.0)
 
     def _command(self, s: SensorSample, now: float) -> Command:
-        state = self.state
+        state = self.machine.state
         if state == S.FAULT_REACTION and self._taper is not None:
             start, k_start, n = self._taper
             if self.samples - k_start >= n:
                 self._taper = None
                 self.hold_force = 0.0
                 self.machine.fire(Event.REACTION_HOLD, now)
-                state = self.state
-        if state not in (S.HOLD, S.ACTIVE, S.FAULT_REACTION, S.FAULT_HOLD) or self.controller is None:
+                state = self.machine.state
+        if state not in _LOOP_CLOSED or self.controller is None:
             return self._open()
         if self.position_hold:
             u = self.config.safety.position_gain * (s.x_p - self.hold_position)
@@ -444,8 +490,8 @@ class Supervisor:
                            f"the control law refused the sample (fault {out.fault})", now)
                 return self._open()
             u = out.u_v
-        sl = self.config.safety.soft_limits
-        u, self.soft_limit_active = det.soft_limit(u, s.x_p, s.v_p, sl.envelope, sl.zone, sl.braking_time)
+        envelope, zone, braking_time = self._soft_limits
+        u, self.soft_limit_active = det.soft_limit(u, s.x_p, s.v_p, envelope, zone, braking_time)
         if not -1.0 <= u <= 1.0:  # NaN fails this too: the last guard before the valve
             self._trip(FaultCode.INTERNAL, TripAction.INTERLOCK, f"the law gave u_v = {u!r}", now)
             return self._open()
@@ -453,7 +499,7 @@ class Supervisor:
         self._saturated_prev = bool(out.saturated) if out is not None else abs(u) >= 1.0
         self.last_output = out
         self.spool.commanded(u)
-        return Command(u_v=u, enable=True, output=out, f_ref=self.f_ref)
+        return _command(u, True, out, self.f_ref)
 
     # -- reporting -------------------------------------------------------------------------------
     def _invalid_names(self) -> str:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 
@@ -19,7 +20,7 @@ class BenchPC(threading.Thread):
 
     A bus does not hand a node its own frames, so each one sent is also given to the recorder
     (and so to the log): the record holds every frame of the run. One connection fewer
-    also spares the fallback server a client to feed.
+    also spares the bus a participant.
     """
 
     def __init__(self, bus: can.BusABC, command: BenchCommand, reference: BenchReference,
@@ -31,9 +32,18 @@ class BenchPC(threading.Thread):
         self.error: Exception | None = None
 
     def run(self) -> None:
+        # Enable rises: the firmware arms only on a rise it has seen itself, so Enable stays low
+        # until the firmware's first status shows it is on the bus, and once more after that.
+        disabled = dataclasses.replace(self.command, enable=False)
+        low_after_status = False
         while not self._stop_event.is_set():
             try:
-                for value in (self.reference, self.command):
+                if self.recorder.status is None or not low_after_status:
+                    low_after_status = self.recorder.status is not None
+                    values = (self.reference, disabled)
+                else:
+                    values = (self.reference, self.command)
+                for value in values:
                     msg = self.codec.encode(value)
                     self.bus.send(msg)
                     msg.timestamp = time.time()  # the fallback server's and SocketCAN's clock too

@@ -106,6 +106,10 @@ def _run_processes(scenario: Scenario, spec: BusSpec, mode: str, supply: float, 
                    fixed_point: bool, recorder: BusRecorder, command: BenchCommand,
                    reference: BenchReference, faults: list[str], seed: int, dt: float) -> tuple[dict, dict]:
     """Start recorder, firmware, bench PC and plant; run; stop them all. (plant stats, firmware stats)."""
+    # Real time on a 2-core bench PC: firmware and plant each on a core of its own (the runner,
+    # a normal-priority process, takes what is left); both poll the bus without sleeping shortly
+    # before their deadlines (their defaults). The figures: benchmarks/bench_hil.py.
+    realtime_firmware_args, realtime_plant_args = ("--cpu", "1"), ("--cpu", "0")
     with ProcessGroup() as children:
         notifier = rec_bus = bench_pc = None
         try:
@@ -118,7 +122,10 @@ def _run_processes(scenario: Scenario, spec: BusSpec, mode: str, supply: float, 
                        *_changes_for_firmware(scenario, supply)]
             if fixed_point:
                 fw_args.append("--fixed-point")
+            if mode == "realtime":  # it stops after the plant's last sample (the bus then goes silent)
+                fw_args += ["--samples", str(n_samples), *realtime_firmware_args]
             firmware = children.python("firmware", "firmware_py", *fw_args)
+            firmware.expected_exit = mode == "realtime"
             bench_pc = BenchPC(rec_bus, command, reference, recorder)
             bench_pc.start()
             _wait_for(lambda: _pending(recorder), children, timeout=30.0,
@@ -131,6 +138,8 @@ def _run_processes(scenario: Scenario, spec: BusSpec, mode: str, supply: float, 
             plant_args = ["--bus", bus_arg, "--mode", mode, "--bench", scenario.bench_file,
                           "--supply-bar", repr(supply / BAR), "--rate-hz", repr(1.0 / dt),
                           "--samples", str(n_samples), "--stats", str(stats_path), "--seed", str(seed), *faults]
+            if mode == "realtime":
+                plant_args += realtime_plant_args
             plant = children.python("plant", "plant_sim", "serve", *plant_args)
             limit = 60.0 + n_samples * (0.05 if mode == "lockstep" else 2.0 * dt)
             try:

@@ -14,6 +14,7 @@ step with what the valve driver holds.
 
 from __future__ import annotations
 
+import dataclasses
 import io
 from dataclasses import dataclass, field
 
@@ -71,6 +72,8 @@ class InProcessBench:
         self.record = [] if record_frames else None
         self.k = 0
         self._pc_every = round(BENCH_PC_PERIOD_S / self.dt)
+        # The bench PC's start: Enable low first (the firmware arms only on a rise it has seen).
+        self._to_firmware([self.pc_codec.encode(dataclasses.replace(command, enable=False))], 0.0)
 
     def _deliver(self, messages: list[can.Message], now: float) -> None:
         for msg in messages:

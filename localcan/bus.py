@@ -8,6 +8,7 @@ peer that has gone is removed. See DESIGN.md.
 
 from __future__ import annotations
 
+import fcntl
 import heapq
 import logging
 import os
@@ -15,6 +16,7 @@ import secrets
 import select
 import socket
 import struct
+import termios
 import threading
 import time
 from dataclasses import dataclass
@@ -29,6 +31,8 @@ from localcan import sockets, wire
 LOG = logging.getLogger(__name__)
 
 _TIMESPEC = struct.Struct("@qq")
+_INT = struct.Struct("@i")  # SIOCINQ (FIONREAD): the bytes queued on a socket
+_INT_ZERO = bytes(_INT.size)
 _TIMESTAMP_TYPES = (sockets.SO_TIMESTAMPNS, 64)  # SO_TIMESTAMPNS_OLD, SO_TIMESTAMPNS_NEW
 _ANCILLARY_BYTES = socket.CMSG_SPACE(_TIMESPEC.size)
 _SEND_FLAGS = socket.MSG_DONTWAIT | socket.MSG_NOSIGNAL
@@ -71,6 +75,7 @@ class LocalBus(can.BusABC):
         self._readers: dict[int, _Peer] = {}  # fd -> the peer recv reads from there
         self._pending: list[tuple[float, int, can.Message]] = []  # a heap: (kernel timestamp, seq, frame)
         self._seq = 0  # ties of equal timestamps keep their reading order
+        self._polled_at = float("-inf")  # time.time() when the last look for readable peers began
         self._listener: socket.socket | None = None
         self._listener_fd = -1
         self._path: Path | None = None
@@ -129,6 +134,15 @@ class LocalBus(can.BusABC):
             del self._readers[fd]
         peer.sock.close()  # closing removes it from the epoll set
 
+    def _stop_sending_locked(self, peer: _Peer) -> None:
+        """A peer that has gone (a send failed): no more frames to it. What it sent before it left
+        is still queued here and is read as usual; the receive path removes it at its end of
+        file (closing the socket now would lose those frames: a node's last status, say)."""
+        LOG.debug("%s: peer %s has gone (send)", self.channel, peer.name)
+        self._peers = tuple(p for p in self._peers if p is not peer)
+        if self._readers.get(peer.sock.fileno()) is not peer:  # not read through this socket
+            peer.sock.close()
+
     def _accept_locked(self) -> None:
         """Take every newcomer waiting on the listener."""
         while self._listener is not None:
@@ -171,20 +185,38 @@ class LocalBus(can.BusABC):
                 except OSError as exc:
                     raise can.CanOperationError(f"sending to {peer.name}: {exc}", exc.errno) from exc
             for peer in gone:
-                self._remove_locked(peer)
+                self._stop_sending_locked(peer)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         """The oldest frame waiting (by the kernel's send timestamp), so that frames of different
         senders come in the order they were sent, as on a CAN bus: a command after the sample
-        it answers. Whatever is readable is drained first (one poll without waiting)."""
+        it answers.
+
+        Every look for readable peers drains all of them, so once it has begun, a frame still
+        unread was queued after it: later than every frame read then that was queued before it
+        (stamped no later than the look's start). Such a frame is delivered at once; a frame
+        stamped after the look began (it came while peers were drained) waits for one more look,
+        which may find an older one on another peer. One system call per frame fewer, the same
+        order as a look before every frame."""
+        pending = self._pending
+        if pending:
+            if pending[0][0] > self._polled_at:
+                self._collect(0.0)
+            return heapq.heappop(pending)[2], False
+        if timeout is not None and timeout <= 0.0:  # a poll: look once
+            self._collect(0.0)
+            return (heapq.heappop(pending)[2], False) if pending else (None, False)
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
-            if self._pending:
-                self._collect(0.0)
-                return heapq.heappop(self._pending)[2], False
             wait = -1.0 if deadline is None else max(0.0, deadline - time.monotonic())
-            if not self._collect(wait) and wait == 0.0 and not self._pending:
+            if self._collect(wait) and pending:
+                if pending[0][0] > self._polled_at:
+                    self._collect(0.0)
+                return heapq.heappop(pending)[2], False
+            if wait == 0.0 and not pending:
                 return None, False
+            if pending:
+                return heapq.heappop(pending)[2], False
 
     def _collect(self, wait: float) -> bool:
         """Wait up to ``wait`` s for readable peers (or newcomers) and read all they hold.
@@ -199,6 +231,7 @@ class LocalBus(can.BusABC):
                 if not readable:
                     return False
                 wait = 0.0
+            self._polled_at = time.time()
             events = self._poller.poll(wait)
         except InterruptedError:
             return False
@@ -213,11 +246,22 @@ class LocalBus(can.BusABC):
         return bool(events)
 
     def _drain(self, fd: int) -> None:
-        """Read every packet ``fd`` holds into the pending heap."""
+        """Read every packet ``fd`` holds into the pending heap: the bytes queued when it starts
+        (SIOCINQ), so that it neither chases frames that come meanwhile (the next look reads
+        them; the frames read so far are delivered at once) nor ends on a failed read."""
         peer = self._readers.get(fd)
-        while peer is not None:
+        if peer is None:
+            return
+        recvmsg, pending, channel, is_rx = peer.sock.recvmsg, self._pending, self.channel, not peer.own
+        try:
+            queued = _INT.unpack(fcntl.ioctl(fd, termios.FIONREAD, _INT_ZERO))[0]
+        except OSError:
+            queued = -1
+        if queued <= 0:
+            queued = -1  # nothing queued, or unknown: read until the socket says so (EOF, EAGAIN)
+        while queued:
             try:
-                packet, ancillary, _, _ = peer.sock.recvmsg(wire.MAX_PACKET, _ANCILLARY_BYTES, socket.MSG_DONTWAIT)
+                packet, ancillary, _, _ = recvmsg(wire.MAX_PACKET, _ANCILLARY_BYTES, socket.MSG_DONTWAIT)
             except (BlockingIOError, InterruptedError):
                 return
             except _PEER_GONE:
@@ -230,12 +274,14 @@ class LocalBus(can.BusABC):
                 with self._lock:
                     self._remove_locked(peer)
                 return
-            msg = wire.decode(packet, _timestamp(ancillary), self.channel, is_rx=not peer.own)
+            if queued > 0:
+                queued = max(0, queued - len(packet))
+            msg = wire.decode(packet, _timestamp(ancillary), channel, is_rx)
             if msg is None:
                 peer.name = wire.hello_name(packet) or peer.name
                 continue
             self._seq += 1
-            heapq.heappush(self._pending, (msg.timestamp, self._seq, msg))
+            heapq.heappush(pending, (msg.timestamp, self._seq, msg))
 
     def fileno(self) -> int:
         """An epoll descriptor that is readable while a frame (or a newcomer) waits."""
@@ -254,6 +300,8 @@ class LocalBus(can.BusABC):
             self._path.unlink(missing_ok=True)
         for sock in [self._listener, *(p.sock for p in self._peers), *(p.sock for p in self._readers.values())]:
             if sock is not None:
+                if sock is not self._listener:
+                    _discard_queued(sock)
                 sock.close()
         self._listener, self._peers, self._readers = None, (), {}
         self._pending.clear()
@@ -266,6 +314,16 @@ class LocalBus(can.BusABC):
     def _detect_available_configs() -> list[AutoDetectedConfig]:
         """The channels with participants in the default base directory."""
         return [{"interface": "local", "channel": name} for name in channel_dir.channels(channel_dir.base_directory())]
+
+
+def _discard_queued(sock: socket.socket) -> None:
+    """Read away what ``sock`` still holds: a unix socket closed with unread data resets its peer
+    (ECONNRESET), and the peer would lose the frames we sent it last (a node's final status)."""
+    try:
+        while sock.recv(wire.MAX_PACKET, socket.MSG_DONTWAIT):
+            pass
+    except OSError:  # drained (EAGAIN), or already closed or reset
+        pass
 
 
 def _read_hello(sock: socket.socket) -> str | None:
@@ -282,6 +340,11 @@ def _read_hello(sock: socket.socket) -> str | None:
 
 def _timestamp(ancillary: list[tuple[int, int, bytes]]) -> float:
     """The kernel receive time (SO_TIMESTAMPNS) in epoch seconds, else the time now."""
+    if len(ancillary) == 1:  # the usual case: the timestamp alone
+        level, kind, data = ancillary[0]
+        if level == socket.SOL_SOCKET and kind in _TIMESTAMP_TYPES and len(data) >= _TIMESPEC.size:
+            seconds, nanoseconds = _TIMESPEC.unpack_from(data)
+            return seconds + nanoseconds * 1e-9
     for level, kind, data in ancillary:
         if level == socket.SOL_SOCKET and kind in _TIMESTAMP_TYPES and len(data) >= _TIMESPEC.size:
             seconds, nanoseconds = _TIMESPEC.unpack_from(data)

@@ -6,6 +6,7 @@ names its sender and is the first packet a joiner sends on each connection it op
 
 from __future__ import annotations
 
+import inspect
 import struct
 
 import can
@@ -20,6 +21,11 @@ MAX_PACKET = 256  # a frame is at most 72 bytes; a hello at most 8 + 1 + name
 # flags <-> (extended, remote, error, fd, bitrate_switch, error_state_indicator): bits 0..5
 _FLAGS = [tuple(bool(flags >> bit & 1) for bit in range(6)) for flags in range(256)]
 _FLAGS_OF = {_FLAGS[flags]: flags for flags in range(64)}  # tables: this is the hot path
+_Message = can.Message
+_MESSAGE_PARAMETERS = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame",
+                       "channel", "dlc", "data", "is_fd", "is_rx", "bitrate_switch", "error_state_indicator")
+if tuple(inspect.signature(can.Message).parameters)[:len(_MESSAGE_PARAMETERS)] != _MESSAGE_PARAMETERS:
+    raise ImportError("localcan.wire: can.Message's parameters are not in the order decode passes them")
 
 
 def encode(msg: can.Message) -> bytes:
@@ -47,10 +53,9 @@ def decode(packet: bytes, timestamp: float, channel: str, is_rx: bool) -> can.Me
     if kind != KIND_FRAME:
         return None
     extended, remote, error, fd, brs, esi = _FLAGS[flags]
-    return can.Message(timestamp=timestamp, arbitration_id=arbitration_id, is_extended_id=extended,
-                       is_remote_frame=remote, is_error_frame=error, channel=channel, dlc=dlc,
-                       data=packet[HEADER.size:], is_fd=fd, is_rx=is_rx, bitrate_switch=brs,
-                       error_state_indicator=esi)
+    # can.Message's parameters in their order (python-can 4.x): half the cost of keywords, per frame
+    return _Message(timestamp, arbitration_id, extended, remote, error, channel, dlc, packet[HEADER.size:], fd,
+                    is_rx, brs, esi)
 
 
 def hello(name: str) -> bytes:

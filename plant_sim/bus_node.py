@@ -15,7 +15,13 @@ Two ways to keep time around it:
   after ``resend_s``. A sample whose frames the fault injector removed or altered is not waited
   for (nothing could answer it): the driver holds, as in real time.
 - :class:`RealtimePlantNode`: the wall clock sets the pace (absolute deadlines); a late command
-  is not waited for, the miss is counted.
+  is not waited for, the miss is counted. It sleeps until ``hot_margin_s`` before each deadline
+  and polls the bus without sleeping for the rest of the period (no wake-up latency at the
+  deadline: sample k+1 goes out right after the step).
+
+Per period the bench encodes its three sensor frames through the codec's hot path (no frame
+objects), decodes the valve command straight to its values, and drops frames that are not for
+it on their identifier before any decoding.
 """
 
 from __future__ import annotations
@@ -29,11 +35,12 @@ import can
 
 from benchio import stats_file
 from benchio.realtime import sleep_until
-from dbc import BenchCodec, FrameError, TransducerSample, ValveCommand
+from dbc import BenchCodec, E2ECounterError, FrameError, TransducerSample, ValveCommand
 from dbc.frames import SAMPLE_INDEX_MODULO, HydraulicCommand
 from plant_sim.faults import FaultInjector
 from plant_sim.simulator import PlantSample, PlantSimulator
 
+HOT_MARGIN_S = 150e-6  # real time: poll the bus without sleeping from this long before each deadline
 DRIVER_TIMEOUT_PERIODS = 3  # the valve driver's watchdog: no valid command for this long -> u_v = 0
 POWER_TIMEOUT_PERIODS = 500  # the power unit's: no HydraulicCommand for this long -> off
 
@@ -94,8 +101,10 @@ class BenchIO:
         self._got_command = False  # a valid command arrived this period (the watchdog)
         self._silent = 0
         self._power_silent = 0
+        self._got_power = False  # a HydraulicCommand arrived this period (the power unit's watchdog)
         self._valve_id = self.codec.frame_id(ValveCommand)
         self._power_id = self.codec.frame_id(HydraulicCommand)
+        self._decode_valve = self.codec.values_decoder(ValveCommand)
 
     def sample(self) -> PlantSample:
         return self.plant.sample()
@@ -104,11 +113,14 @@ class BenchIO:
         """Sample k's frames, as they reach the bus."""
         k = self.k
         readings = self.plant.sample()
-        if self.faults is not None:
+        if self.faults is None:  # encode_sensors(transducer_sample(k, readings)), without building it
+            out = list(self.codec.encode_sensor_readings(k % SAMPLE_INDEX_MODULO, readings, saturate=True))
+            self.unanswerable = False
+        else:
             readings = self.faults.sensors(k, readings)
-        clean = list(self.codec.encode_sensors(transducer_sample(k, readings), saturate=True))
-        out = clean if self.faults is None else self.faults.outgoing(k, clean)
-        self.unanswerable = not all(any(m is c for m in out) for c in clean)
+            clean = list(self.codec.encode_sensors(transducer_sample(k, readings), saturate=True))
+            out = self.faults.outgoing(k, clean)
+            self.unanswerable = not all(any(m is c for m in out) for c in clean)
         self.answered = False
         return out
 
@@ -130,20 +142,32 @@ class BenchIO:
         if msg.arbitration_id not in (self._valve_id, self._power_id) or msg.is_error_frame or msg.is_remote_frame:
             self.stats.ignored += 1
             return False
+        if msg.arbitration_id == self._valve_id:
+            values = self._decode_valve(msg)  # the codec's hot path; None: decode names the failed check
+            if values is not None:
+                try:
+                    if not self.codec.counter_is_next(msg.arbitration_id, msg.data[1] & 0x0F):
+                        self.codec.check_counter(msg)
+                except E2ECounterError as exc:
+                    return self._dropped(exc)
+                return self._valve_command(ValveCommand(u_v=values[0], enable=values[1], sample_index=values[2]))
         try:
             frame = self.codec.decode(msg)
         except FrameError as exc:
-            self.stats.frame_errors += 1
-            if self.stats.frame_errors <= 20:
-                print(f"plant: dropped a frame: {exc}", file=self.log)
-            return False
+            return self._dropped(exc)
         if isinstance(frame, HydraulicCommand):
             self.stats.power_commands += 1
-            self._power_silent = 0
+            self._got_power = True
             if frame.level != self.plant.supply.level:
                 self.plant.supply.request(frame.level)
             return False
         return self._valve_command(frame)
+
+    def _dropped(self, exc: FrameError) -> bool:
+        self.stats.frame_errors += 1
+        if self.stats.frame_errors <= 20:
+            print(f"plant: dropped a frame: {exc}", file=self.log)
+        return False
 
     def _valve_command(self, cmd: ValveCommand) -> bool:
         current = self.k % SAMPLE_INDEX_MODULO
@@ -185,7 +209,8 @@ class BenchIO:
             print(f"plant: valve driver watchdog: no command for {self._silent} periods; valve to 0", file=self.log)
         if self._silent >= DRIVER_TIMEOUT_PERIODS:
             self.u_v, self.enabled = 0.0, False
-        self._power_silent += 1
+        self._power_silent = 0 if self._got_power else self._power_silent + 1
+        self._got_power = False
         if self._power_silent == POWER_TIMEOUT_PERIODS and self.plant.supply.level != "off":
             self.stats.power_timeouts += 1
             self.plant.supply.request("off")
@@ -263,7 +288,15 @@ class LockstepPlantNode(_PlantNode):
 
 
 class RealtimePlantNode(_PlantNode):
-    """The wall clock sets the pace; late commands are not waited for (the driver holds)."""
+    """The wall clock sets the pace; late commands are not waited for (the driver holds).
+
+    ``hot_margin_s``: poll without sleeping from this long before each deadline (0: sleep in the
+    bus's wait up to the deadline)."""
+
+    def __init__(self, bus: can.BusABC, io: BenchIO, *, samples: int | None, log=sys.stderr,
+                 hot_margin_s: float = HOT_MARGIN_S):
+        super().__init__(bus, io, samples=samples, log=log)
+        self.hot_margin_s = max(0.0, hot_margin_s)
 
     def run(self) -> PlantNodeStats:
         self._install_signals()
@@ -273,15 +306,7 @@ class RealtimePlantNode(_PlantNode):
         sent_at = self._send(io.publish())
         while self._more():
             due = start + (io.k + 1) * dt
-            while True:  # read what arrives until the period is due (absolute deadline)
-                remaining = due - time.monotonic()
-                msg = self.bus.recv(timeout=max(remaining, 0.0))
-                if msg is None:
-                    if remaining <= 0.0:
-                        break
-                    continue
-                if io.receive(msg):
-                    stats.latencies_s.append(time.monotonic() - sent_at)
+            self._receive_until(due, sent_at)
             if time.monotonic() - due > dt:
                 stats.overruns += 1
             io.advance()
@@ -289,6 +314,24 @@ class RealtimePlantNode(_PlantNode):
                 sleep_until(due)
                 sent_at = self._send(io.publish())
         return self._finish(start)
+
+    def _receive_until(self, due: float, sent_at: float) -> None:
+        """Read what arrives until the period is due (absolute deadline), and what is queued then."""
+        io, stats, recv, clock, margin = self.io, self.io.stats, self.bus.recv, time.monotonic, self.hot_margin_s
+        while True:
+            remaining = due - clock()
+            if remaining > margin:  # sleep in the bus's wait: a frame or the start of the poll phase
+                msg = recv(timeout=remaining - margin if margin > 0.0 else remaining)
+                if msg is None:
+                    continue
+            else:
+                msg = recv(timeout=0.0)
+                if msg is None:
+                    if remaining <= 0.0:
+                        break
+                    continue
+            if io.receive(msg):
+                stats.latencies_s.append(clock() - sent_at)
 
 
 def write_stats(stats: PlantNodeStats, path: str | None) -> None:

@@ -143,7 +143,7 @@ def _serve_command(args: argparse.Namespace) -> int:
         report = realtime_setup(priority=args.priority, cpu=args.cpu)
         io.stats.realtime = str(report)
         print(f"plant: {report}", file=sys.stderr)
-    node = (RealtimePlantNode(bus, io, samples=args.samples) if realtime
+    node = (RealtimePlantNode(bus, io, samples=args.samples, hot_margin_s=args.hot_margin_us * 1e-6) if realtime
             else LockstepPlantNode(bus, io, samples=args.samples))
     try:
         with no_gc_pauses():
@@ -194,6 +194,9 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--seed", type=int, default=0, help="seed of the faults' noise and corruption")
     serve.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority in real time (1..99)")
     serve.add_argument("--cpu", type=int, help="pin the plant to this CPU (real time)")
+    serve.add_argument("--hot-margin-us", type=float, default=150.0,
+                       help="real time: poll the bus without sleeping from this long before each deadline "
+                            "(0: sleep up to it; default %(default)g)")
     _bench_argument(serve)
     serve.set_defaults(handler=_serve_command)
 

@@ -159,10 +159,6 @@ def test_the_power_unit_goes_off_without_hydraulic_commands():
     assert POWER_TIMEOUT_PERIODS - 1 <= _silent_power_periods_until_off() <= POWER_TIMEOUT_PERIODS
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: plant_sim/bus_node.py BenchIO.advance counts the period in which the "
-                                       "HydraulicCommand arrived as a silent one (_power_silent += 1 after receive "
-                                       "reset it to 0): the unit goes off in the 499th period without a command, "
-                                       "not after 500 (0.5 s), unlike the valve driver's count")
 def test_the_power_unit_goes_off_after_500_periods_without_a_command_not_499():
     assert _silent_power_periods_until_off() == POWER_TIMEOUT_PERIODS
 

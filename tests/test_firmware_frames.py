@@ -57,6 +57,8 @@ class Link:
         self.hub = self.pc = self.rx = codec()  # the hub's and the bench PC's counters; decoding checks none
         self.readings, self.heartbeat = readings, heartbeat
         self.command = BenchCommand(**{"enable": True, "law": "pi", "hydraulic_request": "high", **command})
+        # The bench PC's start: Enable low first (the firmware arms only on a rise it has seen).
+        self.deliver([self.pc.encode(replace(self.command, enable=False))], 0.0)
 
     @property
     def sup(self):
@@ -546,7 +548,8 @@ def _run_node(channel: str, script, patch=None) -> tuple[int, list, FirmwareNode
 def _loop_closed_then(stop):
     def script(peer: Peer, node: FirmwareNode):
         peer.wait_for(lambda f: isinstance(f, ControllerStatus))  # the node is up (handlers installed)
-        peer.bus.send(peer.codec.encode(BenchCommand(enable=True, law="pi", hydraulic_request="high")))
+        for enable in (False, True):  # Enable rises: the firmware arms
+            peer.bus.send(peer.codec.encode(BenchCommand(enable=enable, law="pi", hydraulic_request="high")))
         for m in peer.codec.encode_sensors(transducer_sample(0, reading())):
             peer.bus.send(m)
         peer.wait_for(lambda f: isinstance(f, ValveCommand) and f.enable)

@@ -89,18 +89,21 @@ def test_a_fault_on_the_bus_ends_as_it_does_in_process(bus):
 def test_realtime_run_of_ten_seconds_holds_the_loop(bus, capsys):
     """The loop held: no fault, no watchdog closure, every figure computed, the tracking error
     within twice the in-process figure (deadline misses and latency are make bench's)."""
+    if os.environ.get("VCAN_VM"):
+        pytest.skip("in the QEMU VM of make test-vcan Python runs ~16x slower (software emulation): "
+                    "no machine for a 1 kHz loop; the real-time run is the host's (local bus) and the rig's")
     scenario = get_scenario("ff-sine")
     result = run_on_bus(scenario, bus=bus, mode="realtime", duration_s=10.0, announce=lambda _: None)
     m = result.metrics
     local = compute_metrics(run_scenario(scenario, duration_s=10.0).trace, scenario)
+    assert m["first_out"] == "none", m["trips"]
+    assert m["driver_timeouts"] == 0
+    assert "omitted" not in m
     with capsys.disabled():
         print(f"\n  realtime 10 s on {m['bus']}: loop {m['loop_rate_hz']} Hz, latency median {m['latency_ms_median']} "
               f"ms, p99 {m['latency_ms_p99']} ms, deadline misses {m['deadline_misses']}, firmware p99 "
               f"{m['firmware_timing_us']['p99_us']} us, mean error {m['mean_abs_error_n']:.0f} N "
               f"(in process {local['mean_abs_error_n']:.0f} N)")
-    assert m["first_out"] == "none", m["trips"]
-    assert m["driver_timeouts"] == 0
-    assert "omitted" not in m
     assert m["samples"] == 10_000
     assert m["mean_abs_error_n"] <= 2.0 * local["mean_abs_error_n"]
     assert m["firmware_timing_us"]["samples"] >= 9_000
