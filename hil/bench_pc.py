@@ -45,8 +45,8 @@ class BenchPC(threading.Thread):
                     values = (self.reference, self.command)
                 for value in values:
                     msg = self.codec.encode(value)
+                    msg.timestamp = time.time()  # the local bus's and SocketCAN's clock too
                     self.bus.send(msg)
-                    msg.timestamp = time.time()  # the fallback server's and SocketCAN's clock too
                     self.recorder.on_message_received(msg)
             except Exception as exc:  # noqa: BLE001 - any failure ends the heartbeat: the run must know
                 self.error = exc

@@ -15,7 +15,10 @@ class BusRecorder(can.Listener):
     """Keeps every frame (for the metrics), writes the log, watches the controller's status.
 
     Frames come from two threads (the Notifier's, and the bench PC's own frames, which a bus does
-    not hand back to their sender): one lock keeps the record and the log writer in order.
+    not hand back to their sender): one lock keeps the record. At :meth:`stop` the record is put
+    in bus-time order (a stable sort by timestamp: the local bus delivers frames of different
+    senders in that order only as far as a receiver can know it, see localcan/DESIGN.md) and
+    the log is written.
     """
 
     def __init__(self, codec: BenchCodec, log_path: Path | str | None):
@@ -31,8 +34,6 @@ class BusRecorder(can.Listener):
     def on_message_received(self, msg: can.Message) -> None:
         with self._lock:
             self.messages.append(msg)
-            if self.logger is not None:
-                self.logger.on_message_received(msg)
         if msg.arbitration_id in (self.status_id, self.supervisor_id):
             try:
                 frame = self.codec.decode(msg, check_counter=False)
@@ -45,6 +46,9 @@ class BusRecorder(can.Listener):
 
     def stop(self) -> None:
         with self._lock:
+            self.messages.sort(key=lambda m: m.timestamp)
             if self.logger is not None:
+                for msg in self.messages:
+                    self.logger.on_message_received(msg)
                 self.logger.stop()
                 self.logger = None

@@ -30,11 +30,8 @@ from localcan import sockets, wire
 
 LOG = logging.getLogger(__name__)
 
-_TIMESPEC = struct.Struct("@qq")
 _INT = struct.Struct("@i")  # SIOCINQ (FIONREAD): the bytes queued on a socket
 _INT_ZERO = bytes(_INT.size)
-_TIMESTAMP_TYPES = (sockets.SO_TIMESTAMPNS, 64)  # SO_TIMESTAMPNS_OLD, SO_TIMESTAMPNS_NEW
-_ANCILLARY_BYTES = socket.CMSG_SPACE(_TIMESPEC.size)
 _SEND_FLAGS = socket.MSG_DONTWAIT | socket.MSG_NOSIGNAL
 _PEER_GONE = (BrokenPipeError, ConnectionResetError, ConnectionRefusedError)
 
@@ -73,7 +70,7 @@ class LocalBus(can.BusABC):
         self._lock = threading.Lock()  # guards the peer set; serialises send
         self._peers: tuple[_Peer, ...] = ()  # where send writes
         self._readers: dict[int, _Peer] = {}  # fd -> the peer recv reads from there
-        self._pending: list[tuple[float, int, can.Message]] = []  # a heap: (kernel timestamp, seq, frame)
+        self._pending: list[tuple[float, int, can.Message]] = []  # a heap: (sender timestamp, seq, frame)
         self._seq = 0  # ties of equal timestamps keep their reading order
         self._polled_at = float("-inf")  # time.time() when the last look for readable peers began
         self._listener: socket.socket | None = None
@@ -164,7 +161,7 @@ class LocalBus(can.BusABC):
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Write ``msg`` to every peer without ever blocking (``timeout`` is not needed)."""
-        packet = wire.encode(msg)
+        packet = wire.encode(msg, time.time())
         with self._lock:
             if self._listener is None:
                 raise can.CanOperationError("the local CAN bus is shut down")
@@ -188,7 +185,7 @@ class LocalBus(can.BusABC):
                 self._stop_sending_locked(peer)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        """The oldest frame waiting (by the kernel's send timestamp), so that frames of different
+        """The oldest frame waiting (by its sender's timestamp), so that frames of different
         senders come in the order they were sent, as on a CAN bus: a command after the sample
         it answers.
 
@@ -252,7 +249,7 @@ class LocalBus(can.BusABC):
         peer = self._readers.get(fd)
         if peer is None:
             return
-        recvmsg, pending, channel, is_rx = peer.sock.recvmsg, self._pending, self.channel, not peer.own
+        recv, pending, channel, is_rx = peer.sock.recv, self._pending, self.channel, not peer.own
         try:
             queued = _INT.unpack(fcntl.ioctl(fd, termios.FIONREAD, _INT_ZERO))[0]
         except OSError:
@@ -261,7 +258,7 @@ class LocalBus(can.BusABC):
             queued = -1  # nothing queued, or unknown: read until the socket says so (EOF, EAGAIN)
         while queued:
             try:
-                packet, ancillary, _, _ = recvmsg(wire.MAX_PACKET, _ANCILLARY_BYTES, socket.MSG_DONTWAIT)
+                packet = recv(wire.MAX_PACKET, socket.MSG_DONTWAIT)
             except (BlockingIOError, InterruptedError):
                 return
             except _PEER_GONE:
@@ -276,7 +273,7 @@ class LocalBus(can.BusABC):
                 return
             if queued > 0:
                 queued = max(0, queued - len(packet))
-            msg = wire.decode(packet, _timestamp(ancillary), channel, is_rx)
+            msg = wire.decode(packet, channel, is_rx)
             if msg is None:
                 peer.name = wire.hello_name(packet) or peer.name
                 continue
@@ -336,17 +333,3 @@ def _read_hello(sock: socket.socket) -> str | None:
         return name
     except OSError:
         return None
-
-
-def _timestamp(ancillary: list[tuple[int, int, bytes]]) -> float:
-    """The kernel receive time (SO_TIMESTAMPNS) in epoch seconds, else the time now."""
-    if len(ancillary) == 1:  # the usual case: the timestamp alone
-        level, kind, data = ancillary[0]
-        if level == socket.SOL_SOCKET and kind in _TIMESTAMP_TYPES and len(data) >= _TIMESPEC.size:
-            seconds, nanoseconds = _TIMESPEC.unpack_from(data)
-            return seconds + nanoseconds * 1e-9
-    for level, kind, data in ancillary:
-        if level == socket.SOL_SOCKET and kind in _TIMESTAMP_TYPES and len(data) >= _TIMESPEC.size:
-            seconds, nanoseconds = _TIMESPEC.unpack_from(data)
-            return seconds + nanoseconds * 1e-9
-    return time.time()

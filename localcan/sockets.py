@@ -1,7 +1,7 @@
 """AF_UNIX SOCK_SEQPACKET sockets of one participant: its listener and one per peer.
 
 Every socket is non-blocking, has large buffers (a connected unix datagram pair is limited by
-the sender's SO_SNDBUF, not by net.unix.max_dgram_qlen) and kernel receive timestamps.
+the sender's SO_SNDBUF, not by net.unix.max_dgram_qlen). Frames carry their sender's time.time() (localcan/wire.py).
 """
 
 from __future__ import annotations
@@ -16,13 +16,12 @@ LOG = logging.getLogger(__name__)
 BUFFER_BYTES = 4 << 20  # the kernel doubles it: ~10 000 queued frames of ~768 bytes truesize each
 SO_SNDBUFFORCE = getattr(socket, "SO_SNDBUFFORCE", 32)  # <asm-generic/socket.h>
 SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
-SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 MAX_SUN_PATH = 107
 
 
 def tune(sock: socket.socket) -> socket.socket:
     """Make ``sock`` non-blocking with big buffers (root may exceed net.core.*mem_max: the FORCE
-    options; others get what those limits allow) and SO_TIMESTAMPNS receive timestamps."""
+    options; others get what those limits allow)."""
     sock.setblocking(False)
     for forced, plain in ((SO_SNDBUFFORCE, socket.SO_SNDBUF), (SO_RCVBUFFORCE, socket.SO_RCVBUF)):
         for option in (forced, plain):
@@ -31,7 +30,6 @@ def tune(sock: socket.socket) -> socket.socket:
                 break
             except OSError:
                 continue
-    sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
     return sock
 
 

@@ -217,7 +217,7 @@ def test_every_frame_kind_round_trips_exactly(pair, msg):
     assert (got.dlc, bytes(got.data), got.channel) == (msg.dlc, bytes(msg.data), "ch")
 
 
-def test_receive_timestamps_are_kernel_wall_clock_times_in_send_order(open_bus):
+def test_receive_timestamps_are_the_senders_wall_clock_times_in_send_order(open_bus):
     a, b = open_bus(), open_bus()
     b.send(frame(0))  # a accepts b's connection: later frames are stamped as they are queued
     assert a.recv(RECV_S) is not None
