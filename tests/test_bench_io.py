@@ -3,6 +3,7 @@ transducer hub, valve driver and power unit observed through what they apply to 
 
 from __future__ import annotations
 
+import dataclasses
 import io
 from collections import deque
 
@@ -219,7 +220,10 @@ class Wire:
         self.firmware = FirmwareFrames(QUIET, mode="lockstep", log=io.StringIO(), codec=BenchCodec(database=DB))
         pc = BenchCodec(database=DB)
         sine = BenchCommand(enable=True, law="pi", hydraulic_request="high", reference_mode="scenario", scenario_id=1)
-        self.firmware.on_message(pc.encode(sine), 0.0)  # the seed's 30 kN sine: u_v moves every sample
+        # The firmware arms only on an Enable edge it has seen rise: Enable = 0 first, then the
+        # seed's 30 kN sine (u_v moves every sample).
+        self.firmware.on_message(pc.encode(dataclasses.replace(sine, enable=False)), 0.0)
+        self.firmware.on_message(pc.encode(sine), 0.0)
         self.inbox: deque[can.Message] = deque()
 
     def send(self, msg: can.Message) -> None:
