@@ -30,9 +30,14 @@ class Key:
     integer: bool = False
     low_open: bool = False
     optional: bool = False  # may be absent (value None) even without a default
+    text: bool = False  # any string (a name, a description, a file name)
 
     def si(self, raw, fail: Callable[[str, str], Exception]):
         """The SI value of ``raw`` (file units), or ``fail(key, problem)`` raised."""
+        if self.text:
+            if not isinstance(raw, str):
+                raise fail(self.name, f"must be a string, got {type(raw).__name__} {raw!r}")
+            return raw
         if self.choices is not None:
             if not isinstance(raw, str) or raw not in self.choices:
                 raise fail(self.name, f"{raw!r} is not one of {', '.join(self.choices)}")

@@ -283,6 +283,10 @@ class BenchCodec:
         """The CAN identifier of a frame type (e.g. ``codec.frame_id(ValveCommand)``)."""
         return self._frames[frame_type].message.frame_id
 
+    def frame_ids(self) -> set[int]:
+        """The ids of every frame of the database."""
+        return set(self._by_id)
+
     def frame_name(self, frame_id: int) -> str:
         """The DBC name of a frame id ('0x123' if not in the DBC)."""
         frame = self._by_id.get(frame_id)

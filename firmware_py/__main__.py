@@ -47,6 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
                                         "(geometry, valve, fluid, friction); default: those in --config")
     parser.add_argument("--change", action="append", type=_parse_change, default=[], metavar="KEY=VALUE",
                         help="override a ControllerConfig field (SI), e.g. constant_p_a=10500000")
+    parser.add_argument("--profile", help="the rig's I/O profile (TOML, profiles/): its own DBC's sensor and valve "
+                                          "frames in place of dbc/bench.dbc's")
     parser.add_argument("--fixed-point", action="store_true", help="the integer control law")
     parser.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority in real time (1..99)")
     parser.add_argument("--cpu", type=int, help="pin the loop to this CPU (real time)")
@@ -60,9 +62,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["doctor"]:  # check the rig before the firmware moves it (firmware_py/doctor.py)
+        from firmware_py.doctor import main as doctor
+
+        return doctor(argv[1:])
     args = build_parser().parse_args(argv)
     from benchio.bus_spec import open_node_bus
     from benchio.realtime import die_with_parent, no_gc_pauses, realtime_setup
+    from benchio.service import ServiceNotifier
     from benchio.stats_file import write_stats
     from firmware_py.node import FirmwareNode
 
@@ -86,6 +94,11 @@ def main(argv: list[str] | None = None) -> int:
     except TypeError as exc:
         print(f"firmware: error: --change: {exc}", file=sys.stderr)
         return 2
+    from benchio.io_profile import load_profile_or_report
+
+    profile, ok = load_profile_or_report(args.profile, "firmware: ")
+    if not ok:
+        return 2
     bus, problem, status = open_node_bus(args.bus, "firmware")
     if bus is None:
         print(f"firmware: error: {problem}", file=sys.stderr)
@@ -97,12 +110,16 @@ def main(argv: list[str] | None = None) -> int:
             print(f"firmware: error: --priority: {exc}", file=sys.stderr)
             return 2
     hot = args.hot_margin_us * 1e-6 if args.hot_margin_us > 0.0 else None
+    service = ServiceNotifier()  # systemd Type=notify (deploy/); a no-op when run by hand
     node = FirmwareNode(bus, config, mode=args.mode, fixed_point=args.fixed_point, hot_margin_s=hot,
-                        stop_after=args.samples)
+                        stop_after=args.samples, profile=profile, watchdog=service.watchdog_feeder())
+    service.ready(f"{args.mode} on {args.bus}, law {config.law}" + (f", profile {profile.name}" if profile else ""))
     try:
         with no_gc_pauses():
             status = node.run()
     finally:
+        service.stopping()
+        service.close()
         bus.shutdown()
     if args.stats:
         write_stats(node.stats(), args.stats)

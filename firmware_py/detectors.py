@@ -489,13 +489,16 @@ class SpoolModel:
 
 
 class SpoolFollowing(Detector):
-    """The measured spool position against the valve model driven by what was commanded."""
+    """The measured spool position against the valve model driven by what was commanded.
 
-    def __init__(self, config: ControllerConfig):
+    ``measured=False`` (a rig without a spool position monitor): the model alone, from a closed
+    valve, is the rig's x_v; there is nothing to compare it with."""
+
+    def __init__(self, config: ControllerConfig, *, measured: bool = True):
         spec = config.safety.spool_following
         self.spec, self.code, self._action = spec, FaultCode.SPOOL_FOLLOWING, spec.action
         self.model = SpoolModel(config)
-        self._seeded = False
+        self._seeded = not measured
         self._n, self._in_a_row = spec.persistence, 0
         self._bit = bit(self.code)
         self.needs = mask("x_v")

@@ -95,12 +95,14 @@ class FirmwareFrames:
     """See the module docstring. ``mode``: 'realtime' or 'lockstep' (timeouts)."""
 
     def __init__(self, config: ControllerConfig, *, mode: str = "realtime", fixed_point: bool = False,
-                 codec: BenchCodec | None = None, log=sys.stderr, now: float = 0.0):
+                 codec: BenchCodec | None = None, log=sys.stderr, now: float = 0.0,
+                 rails: dict[str, tuple[float, float]] | None = None, derived: int = 0):
         if mode not in ("realtime", "lockstep"):
             raise ValueError(f"mode must be 'realtime' or 'lockstep', got {mode!r}")
         self.codec = BenchCodec() if codec is None else codec
         self.mode, self.dt, self.log = mode, config.dt, log
-        self.sup = Supervisor(config, self.codec.sensor_rails(), fixed_point=fixed_point, now=now, log=log)
+        self.sup = Supervisor(config, self.codec.sensor_rails() if rails is None else rails,
+                              fixed_point=fixed_point, now=now, log=log, derived=derived)
         realtime = mode == "realtime"
         self.sensor_timeout_s = SENSOR_TIMEOUT_PERIODS * config.dt if realtime else LOCKSTEP_PEER_TIMEOUT_S
         self.bench_pc_timeout_s = BENCH_PC_TIMEOUT_S if realtime else LOCKSTEP_PEER_TIMEOUT_S
@@ -242,7 +244,7 @@ class FirmwareFrames:
         if self.last_index is not None and index == self.last_index:
             self.stats["repeats"] += 1
             self.sample_started_at = None
-            return [self._encode_command(self.last_command)]  # a repeat: same answer, no second step
+            return self._command_frames(self.last_command)  # a repeat: same answer, no second step
         if self.last_index is not None:
             gap = index - self.last_index - 1
             if gap < 0:
@@ -258,7 +260,7 @@ class FirmwareFrames:
         self.samples += 1
         command = self.sup.on_sample(_sensor_sample(p_a, p_b, p_s, p_t, x_p, v_p, x_v, f_cell), now)
         self.last_command = _valve_command(command.u_v, command.enable, k)
-        out = [self._encode_command(self.last_command)]
+        out = self._command_frames(self.last_command)
         if self.defer_follow_up:
             self._follow_up_due = True
             return out
@@ -329,7 +331,7 @@ class FirmwareFrames:
         index); also the answer to a repeat of the last sample."""
         index = 0 if self.last_index is None else self.last_index % SAMPLE_INDEX_MODULO
         self.last_command = ValveCommand(u_v=0.0, enable=False, sample_index=index)
-        return [self._encode_command(self.last_command)] + self._power_if_changed() + self._statuses(0.0)
+        return self._command_frames(self.last_command) + self._power_if_changed() + self._statuses(0.0)
 
     def _power_if_changed(self) -> list[can.Message]:
         if self.sup.power == self._power_sent or not self._commands_power():
@@ -385,6 +387,10 @@ class FirmwareFrames:
             if isinstance(value, ValveCommand):
                 return self.codec.encode(ValveCommand(u_v=0.0, enable=False, sample_index=value.sample_index))
             raise
+
+    def _command_frames(self, command: ValveCommand) -> list[can.Message]:
+        """The frames that carry ``command`` to the valve driver (here: the one ValveCommand)."""
+        return [self._encode_command(command)]
 
     def _encode_command(self, command: ValveCommand) -> can.Message:
         """:meth:`_encode` of a ValveCommand, through the codec's hot path (the same message)."""

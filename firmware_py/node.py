@@ -21,6 +21,11 @@ sched_rt_runtime_us per second). The due time follows the lower envelope of the 
 bus timestamps (a late sample does not delay the next wait). Lockstep keeps plain blocking
 receives.
 
+With a rig's I/O profile whose samples answer a SYNC (``profile``), the node is the SYNC master:
+in real time it sends SYNC on its own absolute schedule, one period apart (sleeping until
+``hot_margin_s`` before it, then polling), and polls for the answers for ``hot_after_s`` after
+it; in lockstep the frame handler sends the next SYNC right after each command.
+
 Safe state: u_v = 0 with the driver disabled whenever the loop is open, on every latched fault,
 on any internal error, and on SIGINT/SIGTERM before a clean exit (then hydraulics off and a
 'stopped' status are the last frames). A run of known length (``stop_after``: the plant's
@@ -56,23 +61,34 @@ class FirmwareNode:
     def __init__(self, bus: can.BusABC, config: ControllerConfig, *, mode: str = "realtime",
                  fixed_point: bool = False, codec: BenchCodec | None = None, log=sys.stderr, watchdog=None,
                  hot_margin_s: float | None = HOT_MARGIN_S, hot_after_s: float = HOT_AFTER_S,
-                 stop_after: int | None = None):
+                 stop_after: int | None = None, profile=None):
         self.bus = bus
         self.mode = mode
         self.log = log
-        self.frames = FirmwareFrames(config, mode=mode, fixed_point=fixed_point, codec=codec, log=log,
-                                     now=time.monotonic())
+        if profile is None or profile.closed_by == "index":
+            self.frames = FirmwareFrames(config, mode=mode, fixed_point=fixed_point, codec=codec, log=log,
+                                         now=time.monotonic())
+            self._command_ids = {self.frames.codec.frame_id(ValveCommand)}
+        else:
+            from firmware_py.profile_frames import ProfileFrames
+
+            self.frames = ProfileFrames(config, profile, mode=mode, fixed_point=fixed_point, log=log,
+                                        now=time.monotonic())
+            self._command_ids = {self.frames.rig.valve_id, self.frames.rig.enable_id}
+        # Real time with a SYNC profile: the next SYNC's time.monotonic() (None: not the SYNC master)
+        self._sync_due = (time.monotonic() + config.dt if mode == "realtime" and profile is not None
+                          and profile.closed_by == "sync" else None)
         self.frames.defer_follow_up = True  # a sample's command first, the rest after it
         self.watchdog = watchdog  # called once per sample (a service manager's keep-alive), or None
         self.send_errors = 0
         self._stop = False
         self._poll_s = min(0.05, self.frames.sensor_timeout_s / 2)
-        self._valve_id = self.frames.codec.frame_id(ValveCommand)
         self._dt = config.dt
         self._timer_due = 0.0  # time.monotonic() of the next timer run at the latest
         self._hot = mode == "realtime" and hot_margin_s is not None
         self._hot_margin, self._hot_after = (hot_margin_s or 0.0), hot_after_s
         self._next_due: float | None = None  # bus time (time.time()) the next sample is due
+        self._answers_until = 0.0  # SYNC master: poll for the transducers' answers until then
         self.hot_polls = 0  # polls without sleeping (the figures)
         self.stop_after = stop_after  # answer samples 0 .. stop_after - 1, then stop (None: until a signal)
 
@@ -98,7 +114,7 @@ class FirmwareNode:
                     out = frames.on_message(msg, now)
                     if out:
                         started = frames.sample_started_at
-                        if started is not None and out[0].arbitration_id == self._valve_id:
+                        if started is not None and out[0].arbitration_id in self._command_ids:
                             self._answer(out, started, now)
                             continue
                         self.send(out)
@@ -134,6 +150,8 @@ class FirmwareNode:
 
     def _receive(self) -> can.Message | None:
         """The next frame, or None after a poll interval without one (see the module docstring)."""
+        if self._sync_due is not None:
+            return self._receive_sync()
         if not self._hot or self._next_due is None:
             return self.bus.recv(timeout=self._poll_s)
         now = time.time()
@@ -150,6 +168,33 @@ class FirmwareNode:
                     return msg
             return None
         return self.bus.recv(timeout=self._poll_s)  # the sample is late: wait as usual
+
+    def _receive_sync(self) -> can.Message | None:
+        """SYNC master: the next frame, sending each SYNC when due (absolute schedule)."""
+        recv, clock = self.bus.recv, time.monotonic
+        now = clock()
+        if now >= self._sync_due:
+            self.send(self.frames.sync(now))
+            self._sync_due += self._dt
+            if self._sync_due < now:  # far behind (a stall): resume the schedule from now
+                self._sync_due = now + self._dt
+            self._answers_until = now + self._hot_after
+        if self._hot and now < self._answers_until:  # the answers are coming: poll
+            while not self._stop:
+                self.hot_polls += 1
+                msg = recv(timeout=0.0)
+                if msg is not None or clock() >= self._answers_until:
+                    return msg
+            return None
+        wait = self._sync_due - clock() - (self._hot_margin if self._hot else 0.0)
+        if wait > 0.0:
+            return recv(timeout=min(wait, self._poll_s))
+        while not self._stop and clock() < self._sync_due:  # shortly before SYNC: poll
+            self.hot_polls += 1
+            msg = recv(timeout=0.0)
+            if msg is not None:
+                return msg
+        return None
 
     def send(self, messages: list[can.Message]) -> None:
         for msg in messages:

@@ -90,8 +90,9 @@ class Supervisor:
     (safety included); ``rails``: per reading (SI) the values at or beyond which it is invalid."""
 
     def __init__(self, config: ControllerConfig, rails: dict[str, tuple[float, float]], *,
-                 fixed_point: bool = False, now: float = 0.0, log=None):
+                 fixed_point: bool = False, now: float = 0.0, log=None, derived: int = 0):
         self.base_config = config
+        self.derived = derived  # readings the rig has no transducer for (v_p from x_p, x_v from the model)
         self._use_config(config)
         self.rails = rails
         names = tuple(rails)  # the readings checked against their rails, in one pass
@@ -148,12 +149,16 @@ class Supervisor:
         self.motion = det.MotionConsistency(config)
         self.supply = det.SupplyWindow(config)
         self.order = det.pressure_order(config)
-        self.spool = det.SpoolFollowing(config)
+        spool_measured = not self.derived & det.mask("x_v")
+        self.spool = det.SpoolFollowing(config, measured=spool_measured)
         self.flow = det.FlowBalance(config)
         self.saturation = det.ValveSaturation(config)
-        # Evaluation order = first-out order within one sample: the most specific cause first.
-        self.detectors = [self.specimen_break, self.supply, self.order, det.LimitDetectors(self.limits), self.spool,
-                          self.motion, self.frozen, self.cell, self.saturation, self.flow]
+        # Evaluation order = first-out order within one sample: the most specific cause first. A
+        # comparison of a derived reading with what it is derived from proves nothing: left out.
+        self.detectors = [d for d in (self.specimen_break, self.supply, self.order, det.LimitDetectors(self.limits),
+                                      self.spool if spool_measured else None,
+                                      None if self.derived & det.mask("v_p") else self.motion,
+                                      self.frozen, self.cell, self.saturation, self.flow) if d is not None]
         self.supply.command(self.power)
 
     def _use_config(self, config: ControllerConfig) -> None:
@@ -163,6 +168,11 @@ class Supervisor:
         self._area_a, self._area_b, self._alpha = config.area_a, config.area_b, config.alpha
         sl = config.safety.soft_limits
         self._soft_limits = (sl.envelope, sl.zone, sl.braking_time)
+
+    def predicted_spool(self) -> float:
+        """The valve model's spool position at this sample [-] (the x_v of a rig without a spool
+        position monitor): the response of eq 4.11 to the commands sent so far."""
+        return self.spool.model.x
 
     @property
     def state(self) -> BenchState:

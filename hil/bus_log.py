@@ -148,7 +148,8 @@ def trace_of(record: BusRecord, scenario: Scenario, *, config: ControllerConfig,
     )
 
 
-def bus_load_percent(record: BusRecord, *, dt: float, mode: str, bitrate: int = 1_000_000) -> float:
+def bus_load_percent(record: BusRecord, *, dt: float, mode: str, bitrate: int = 1_000_000,
+                     profile: bool = False) -> float:
     """Worst-case bus load of the run at the nominal loop rate [%].
 
     Realtime: every recorded frame over the run's bus time. Lockstep: the wall time is the host's,
@@ -162,5 +163,6 @@ def bus_load_percent(record: BusRecord, *, dt: float, mode: str, bitrate: int = 
         times = list(record.sample_time.values()) + list(record.command_time.values())
         span = max(times) - min(times) + dt
         return 100.0 * (record.loop_bits + record.other_bits) / (span * bitrate)
-    clocked = sum(f.percent for f in bus_load().frames if f.cycle_s > dt * 1.0001)
+    clocked = sum(f.percent for f in bus_load().frames if f.cycle_s > dt * 1.0001 and not
+                  (profile and f.name in ("SensorHydraulic", "SensorMotion", "SensorForce", "ValveCommand")))
     return 100.0 * record.loop_bits / (periods * dt * bitrate) + clocked

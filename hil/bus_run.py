@@ -104,7 +104,8 @@ def _pending(recorder: BusRecorder) -> bool:
 
 def _run_processes(scenario: Scenario, spec: BusSpec, mode: str, supply: float, n_samples: int,
                    fixed_point: bool, recorder: BusRecorder, command: BenchCommand,
-                   reference: BenchReference, faults: list[str], seed: int, dt: float) -> tuple[dict, dict]:
+                   reference: BenchReference, faults: list[str], seed: int, dt: float,
+                   profile: str | None = None) -> tuple[dict, dict]:
     """Start recorder, firmware, bench PC and plant; run; stop them all. (plant stats, firmware stats)."""
     # Real time on a 2-core bench PC: firmware and plant each on a core of its own (the runner,
     # a normal-priority process, takes what is left); both poll the bus without sleeping shortly
@@ -120,6 +121,8 @@ def _run_processes(scenario: Scenario, spec: BusSpec, mode: str, supply: float, 
             fw_stats_path = children.path("firmware-stats.json")
             fw_args = ["--bus", bus_arg, "--mode", mode, "--bench", scenario.bench_file, "--stats", fw_stats_path,
                        *_changes_for_firmware(scenario, supply)]
+            profile_args = ["--profile", str(profile)] if profile else []
+            fw_args += profile_args
             if fixed_point:
                 fw_args.append("--fixed-point")
             if mode == "realtime":  # it stops after the plant's last sample (the bus then goes silent)
@@ -137,7 +140,8 @@ def _run_processes(scenario: Scenario, spec: BusSpec, mode: str, supply: float, 
             stats_path = children.path("plant-stats.json")
             plant_args = ["--bus", bus_arg, "--mode", mode, "--bench", scenario.bench_file,
                           "--supply-bar", repr(supply / BAR), "--rate-hz", repr(1.0 / dt),
-                          "--samples", str(n_samples), "--stats", str(stats_path), "--seed", str(seed), *faults]
+                          "--samples", str(n_samples), "--stats", str(stats_path), "--seed", str(seed), *faults,
+                          *profile_args]
             if mode == "realtime":
                 plant_args += realtime_plant_args
             plant = children.python("plant", "plant_sim", "serve", *plant_args)
@@ -167,7 +171,8 @@ def _run_processes(scenario: Scenario, spec: BusSpec, mode: str, supply: float, 
 def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "lockstep",
                duration_s: float | None = None, supply_pa: float | None = None, law: str | None = None,
                fixed_point: bool = False, log_path: Path | str | None = None, faults: list[str] = (),
-               fault_file: str | None = None, seed: int = 0, announce=print) -> BusRunResult:
+               fault_file: str | None = None, seed: int = 0, announce=print,
+               profile: str | None = None) -> BusRunResult:
     """Run ``scenario`` with firmware and plant as processes on a bus; see the module docstring."""
     supply = scenario.supply_pa if supply_pa is None else float(supply_pa)
     cfg = controller_config_for(scenario, law=law, supply_pa=supply)
@@ -190,10 +195,17 @@ def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "loc
         fault_args = [a for f in faults for a in ("--fault", f)] + (["--fault-file", str(fault_file)]
                                                                       if fault_file else [])
         plant_stats, fw_stats = _run_processes(scenario, spec, mode, supply, n_samples, fixed_point, recorder,
-                                               command, reference, fault_args, seed, dt)
+                                               command, reference, fault_args, seed, dt, profile)
     finally:
         signal.signal(signal.SIGTERM, previous_term)
-    record = read_record(recorder.messages, codec)
+    if profile:
+        from benchio.io_profile import load_profile
+        from hil.profile_record import read_profile_record
+
+        rig = load_profile(profile)
+        record = read_profile_record(recorder.messages, rig, dt=dt, lockstep=mode == "lockstep")
+    else:
+        record = read_record(recorder.messages, codec)
     bench = load_bench(scenario.bench_file)
     if record.first_enabled is None:
         raise RunError("the loop never ran: no enabled valve command was recorded "
@@ -211,7 +223,8 @@ def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "loc
         mode=mode,
         frames=record.frames,
         frame_errors=record.frame_errors,
-        bus_load_percent=round(bus_load_percent(record, dt=dt, mode=mode), 3),
+        bus_load_percent=round(bus_load_percent(record, dt=dt, mode=mode, bitrate=rig.bitrate if profile else
+                                                1_000_000, profile=profile is not None), 3),
         deadline_misses=int(plant_stats["deadline_misses"]),
         late_answers=int(np.count_nonzero(latencies > dt * 1e3)),
         loop_rate_hz=round(plant_stats["loop_rate_hz"], 2),

@@ -27,17 +27,23 @@ def bus_cases() -> list[Case]:
     return out
 
 
-def run_bus_set(bus: str) -> list[dict]:
-    """Each case of BUS_SET on ``bus`` (lockstep) and in process; the comparison."""
+def run_bus_set(bus: str, profile: str = "") -> list[dict]:
+    """Each case of BUS_SET on ``bus`` (lockstep) and in process; the comparison. ``profile``: a
+    rig's I/O profile (path) both runs use."""
     from hil.bus_run import run_on_bus
+    from hil.fault_campaign import load_case_profile
+
+    loaded = load_case_profile(profile)
+    loaded = None if loaded is None or loaded.closed_by == "index" else loaded
 
     rows = []
     for case in bus_cases():
         scenario = get_scenario(case.scenario)
         duration = MOMENTS[case.moment][1] + 1.5
         result = run_on_bus(scenario, bus=bus, mode="lockstep", duration_s=duration, faults=list(case.faults),
-                            announce=lambda _: None)
-        local = run_scenario(scenario, faults=FaultSchedule.from_cli(list(case.faults)), duration_s=duration)
+                            announce=lambda _: None, profile=profile if loaded is not None else None)
+        local = run_scenario(scenario, faults=FaultSchedule.from_cli(list(case.faults)), duration_s=duration,
+                             profile=loaded)
         bus_trips = result.firmware_stats.get("trips", [])
         row = {"label": case.label, "law": case.law, "moment": case.moment,
                "bus_first_out": result.firmware_stats["first_out"],

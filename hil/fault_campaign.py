@@ -15,6 +15,7 @@ pressure below 350 bar; no valve command from invalid data.
 
 from __future__ import annotations
 
+import functools
 import multiprocessing
 import os
 from dataclasses import asdict, dataclass
@@ -78,6 +79,7 @@ class Case:
     law: str
     moment: str
     faults: tuple[str, ...]
+    profile: str = ""  # a rig's I/O profile (path); "": the bench DBC
 
     @property
     def scenario(self) -> str:
@@ -105,9 +107,16 @@ class CaseResult:
     problems: list[str]
 
 
-def all_cases(laws=LAWS, moments=tuple(MOMENTS)) -> list[Case]:
-    return [Case(label, law, moment, tuple(texts)) for moment in moments for law in laws
+def all_cases(laws=LAWS, moments=tuple(MOMENTS), profile: str = "") -> list[Case]:
+    return [Case(label, law, moment, tuple(texts), profile) for moment in moments for law in laws
             for label, texts in fault_texts(MOMENTS[moment][1])]
+
+
+@functools.cache
+def load_case_profile(path: str):
+    from benchio.io_profile import load_profile
+
+    return load_profile(path) if path else None
 
 
 def run_case(case: Case) -> CaseResult:
@@ -116,15 +125,27 @@ def run_case(case: Case) -> CaseResult:
     schedule = FaultSchedule.from_cli(list(case.faults))
     fault = schedule.faults[0]
     onset = fault.at_s
-    run = run_scenario(scenario, faults=schedule, duration_s=onset + AFTER_S)
+    profile = load_case_profile(case.profile)
+    if profile is not None and profile.closed_by == "index":
+        profile = None
+    run = run_scenario(scenario, faults=schedule, duration_s=onset + AFTER_S, profile=profile)
     from hil.closed_loop import controller_config_for
 
     config = controller_config_for(scenario)
-    rails = BenchCodec().sensor_rails()
+    if profile is None:
+        rails, derived, protected = BenchCodec().sensor_rails(), frozenset(), True
+    else:
+        from dbc.rig_codec import RigCodec
+
+        rails = RigCodec(profile).rails()
+        derived = frozenset({"v_p", "x_v"} - set(profile.inputs))
+        protected = all(profile.frames[m].e2e == "P01" for m in profile.input_messages)
     dt = config.dt
     k_f = round(onset / dt)
     comm = fault.kind in oracle.COMM_KINDS and fault.params.get("frame") not in ("ValveCommand",)
-    k_det, why = oracle.detectable(run, config, rails, fault)
+    if not protected and fault.kind == "frame_corruption":
+        comm = False  # no E2E: a corrupted frame is wrong data, for the detectors to see
+    k_det, why = oracle.detectable(run, config, rails, fault, derived=derived, protected=protected)
     goal = COMM_LATENCY_GOAL if comm else LATENCY_GOAL
     start = k_f if comm and k_det is not None else k_det
     k_got, cause = oracle.detected(run, k_f)

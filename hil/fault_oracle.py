@@ -62,8 +62,13 @@ def spool_model(u: np.ndarray, c: ControllerConfig, x0: float) -> np.ndarray:
     return out
 
 
-def conditions(run, config: ControllerConfig, rails: dict[str, tuple[float, float]]) -> dict[str, tuple]:
-    """name -> (condition per sample, persistence) of every detector the oracle recomputes."""
+def conditions(run, config: ControllerConfig, rails: dict[str, tuple[float, float]],
+               derived: frozenset[str] = frozenset()) -> dict[str, tuple]:
+    """name -> (condition per sample, persistence) of every detector the oracle recomputes.
+
+    ``derived``: readings the rig has no transducer for (an I/O profile's v_p from x_p, x_v from
+    the valve model); the comparisons of a derived reading with its source are left out, as the
+    supervisor leaves them out, and a derived reading has no rails."""
     r, t, sc, dt = run.received, run.trace, config.safety, config.dt
     p_a, p_b, p_s, p_t, x, v, x_v, f_cell = (r[n] for n in SENSOR_NAMES)
     n = x.size
@@ -90,7 +95,8 @@ def conditions(run, config: ControllerConfig, rails: dict[str, tuple[float, floa
     motion = np.zeros(n, dtype=bool)
     if n > w:
         motion[w:] = np.abs((x[w:] - x[:-w]) - (cum[w:] - cum[:-w])) > sc.motion_consistency.tolerance
-    out["motion_consistency"] = (motion, sc.motion_consistency.persistence)
+    if "v_p" not in derived:
+        out["motion_consistency"] = (motion, sc.motion_consistency.persistence)
     # supply window (power high) and tank pressure
     sw = sc.supply_window
     out["supply_window"] = (((p_s < sw.high[0] * config.p_s) | (p_s > sw.high[1] * config.p_s))
@@ -100,8 +106,9 @@ def conditions(run, config: ControllerConfig, rails: dict[str, tuple[float, floa
                              sc.pressure_order.persistence)
     # the spool against the valve model driven by what was commanded
     model = spool_model(commanded, config, float(x_v[0]))
-    out["spool_following"] = (np.abs(x_v - model) > MODEL_MARGIN * sc.spool_following.tolerance,
-                              sc.spool_following.persistence)
+    if "x_v" not in derived:
+        out["spool_following"] = (np.abs(x_v - model) > MODEL_MARGIN * sc.spool_following.tolerance,
+                                  sc.spool_following.persistence)
     # the specimen's force falling faster than a specimen lets it, from a loaded state
     sb = sc.specimen_break
     f_abs = np.abs(f_cell)
@@ -122,7 +129,7 @@ def conditions(run, config: ControllerConfig, rails: dict[str, tuple[float, floa
     required = required_readings(config.law, config.switch, config.feedback)
     invalid = np.zeros(n, dtype=bool)
     for name in SENSOR_NAMES:
-        if required & mask(name):
+        if required & mask(name) and name in rails:
             lo, hi = rails[name]
             invalid |= ~((r[name] > lo) & (r[name] < hi))
     out["sensor_range"] = (invalid, 1)
@@ -170,8 +177,12 @@ def specimen_break_detectable(run, config: ControllerConfig, k_f: int) -> tuple[
     return int(k_f + 1 + travelled[0]), f"unloaded for {sb.travel * 1e3:g} mm of travel"
 
 
-def detectable(run, config: ControllerConfig, rails: dict, fault) -> tuple[int | None, str]:
-    """(the sample at which ``fault`` (a plant_sim.faults.Fault) became detectable, or None; why)."""
+def detectable(run, config: ControllerConfig, rails: dict, fault, *, derived: frozenset[str] = frozenset(),
+               protected: bool = True) -> tuple[int | None, str]:
+    """(the sample at which ``fault`` (a plant_sim.faults.Fault) became detectable, or None; why).
+
+    ``protected``: the sensor frames carry E2E protection (a corrupted frame is then a lost one;
+    without it a corrupted frame is wrong data, detectable only by what the detectors see)."""
     dt = config.dt
     k_f = round(fault.at_s / dt)
     k_end = run.trace.t.size if fault.until_s is None else round(fault.until_s / dt)
@@ -180,13 +191,14 @@ def detectable(run, config: ControllerConfig, rails: dict, fault) -> tuple[int |
     target = fault.params.get("frame", "all")
     commands_only = fault.kind in ("frame_loss", "frame_corruption") and target in ("ValveCommand",
                                                                                      "HydraulicCommand")
-    if fault.kind in COMM_KINDS and not commands_only:
+    undetected_corruption = fault.kind == "frame_corruption" and not protected
+    if fault.kind in COMM_KINDS and not commands_only and not undetected_corruption:
         every = int(fault.params.get("every_n", 1))
         if every == 1 and k_end - k_f >= TIMEOUT_PERIODS:
             return k_f + TIMEOUT_PERIODS - 1, "the third period without a complete sample (sensor timeout)"
         return None, "fewer than 3 consecutive samples lost: tolerated by design"
     best, why = None, "no detector's condition is met by the data"
-    for name, (condition, persistence) in conditions(run, config, rails).items():
+    for name, (condition, persistence) in conditions(run, config, rails, derived).items():
         k = first_met(condition, persistence, k_f)
         if k is not None and (best is None or k < best):
             best, why = k, f"{name} condition met"
@@ -215,7 +227,7 @@ def invalid_commands(run, config: ControllerConfig, rails: dict) -> int:
     required = required_readings(config.law, config.switch, config.feedback)
     bad = np.zeros(run.trace.t.size, dtype=bool)
     for name in SENSOR_NAMES:
-        if required & mask(name):
+        if required & mask(name) and name in rails:
             lo, hi = rails[name]
             values = run.received[name]
             bad |= ~((values > lo) & (values < hi))

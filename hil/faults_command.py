@@ -19,6 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "bus); default: in process only")
     parser.add_argument("--workers", type=int, help="processes for the in-process matrix (default: the CPUs)")
     parser.add_argument("--json", help="write every case and the summary here")
+    parser.add_argument("--profile", default="", help="run the matrix on a rig's I/O profile (profiles/*.toml)")
 
 
 def _row(r) -> str:
@@ -38,7 +39,15 @@ def run(args: argparse.Namespace) -> int:
     if unknown:
         print(f"error: unknown law or moment: {', '.join(unknown)}", file=sys.stderr)
         return 2
-    cases = [c for c in all_cases(laws, moments) if not args.only or args.only in c.label]
+    if args.profile:
+        from benchio.io_profile import ProfileError, load_profile
+
+        try:
+            load_profile(args.profile)
+        except ProfileError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+    cases = [c for c in all_cases(laws, moments, args.profile) if not args.only or args.only in c.label]
     if not cases:
         print("error: no case matches", file=sys.stderr)
         return 2
@@ -63,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     if args.bus is not None:
         from hil.fault_bus import run_bus_set
 
-        bus_rows = run_bus_set(args.bus)
+        bus_rows = run_bus_set(args.bus, args.profile)
         record["bus"] = bus_rows
         for row in bus_rows:
             print(f"bus {row['label']:26s} {row['law']:5s} first-out {row['bus_first_out']:20s} "

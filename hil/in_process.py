@@ -60,13 +60,24 @@ class InProcessBench:
 
     def __init__(self, config: ControllerConfig, bench: BenchParameters, *, command: BenchCommand,
                  reference: BenchReference, faults: FaultSchedule | None = None, fixed_point: bool = False,
-                 seed: int = 0, power: str = "high", record_frames: bool = False, log=None):
+                 seed: int = 0, power: str = "high", record_frames: bool = False, log=None, profile=None):
         self.dt = config.dt
         self.log = io.StringIO() if log is None else log
         plant = PlantSimulator(bench, dt=self.dt, supply=HydraulicPowerUnit(bench, level=power))
-        injector = None if faults is None or not faults.faults else FaultInjector(faults, dt=self.dt, seed=seed)
-        self.bench = BenchIO(plant, faults=injector, realtime=False, mode="in-process", log=self.log)
-        self.firmware = FirmwareFrames(config, mode="realtime", fixed_point=fixed_point, log=self.log)
+        faulty = faults is not None and bool(faults.faults)
+        self.on_sync = profile is not None and profile.closed_by == "sync"
+        if profile is None or profile.closed_by == "index":
+            injector = FaultInjector(faults, dt=self.dt, seed=seed) if faulty else None
+            self.bench = BenchIO(plant, faults=injector, realtime=False, mode="in-process", log=self.log)
+            self.firmware = FirmwareFrames(config, mode="realtime", fixed_point=fixed_point, log=self.log)
+        else:
+            from firmware_py.profile_frames import ProfileFrames
+            from plant_sim.profile_bench_io import ProfileBenchIO, profile_fault_injector
+
+            injector = profile_fault_injector(faults, profile, dt=self.dt, seed=seed) if faulty else None
+            self.bench = ProfileBenchIO(plant, profile, faults=injector, realtime=False, mode="in-process",
+                                        log=self.log)
+            self.firmware = ProfileFrames(config, profile, mode="realtime", fixed_point=fixed_point, log=self.log)
         self.pc_codec = BenchCodec()
         self.command, self.reference = command, reference
         self.record = [] if record_frames else None
@@ -104,6 +115,8 @@ class InProcessBench:
         now = self.k * self.dt
         if self.k % self._pc_every == 0:
             self._send_bench_pc(now)
+        if self.on_sync:
+            self._deliver(self.firmware.sync(now), now)  # the SYNC master's SYNC; the transducers answer
         self._to_firmware(self.bench.publish(), now)
         self._deliver(self.firmware.on_timer(now + 0.5 * self.dt), now + 0.5 * self.dt)
         held = self.bench.u_v
@@ -115,10 +128,11 @@ class InProcessBench:
 def run_in_process(config: ControllerConfig, bench: BenchParameters, *, command: BenchCommand,
                    reference: BenchReference, n_samples: int, scenario: str = "", faults: FaultSchedule | None = None,
                    fixed_point: bool = False, seed: int = 0, record_frames: bool = False,
-                   commands: dict[int, BenchCommand] | None = None) -> InProcessRun:
-    """Run ``n_samples`` periods; ``commands`` changes the bench PC's request at given samples."""
+                   commands: dict[int, BenchCommand] | None = None, profile=None) -> InProcessRun:
+    """Run ``n_samples`` periods; ``commands`` changes the bench PC's request at given samples;
+    ``profile``: a rig's I/O profile (benchio.io_profile) in place of the bench DBC's frames."""
     rig = InProcessBench(config, bench, command=command, reference=reference, faults=faults,
-                         fixed_point=fixed_point, seed=seed, record_frames=record_frames)
+                         fixed_point=fixed_point, seed=seed, record_frames=record_frames, profile=profile)
     sup = rig.firmware.sup
     names = ("t", "f_ref", "f_ref_rate", "f_l", "f_cell", "f_fb", "error", "u_v", "u_ctrl", "u_unsat",
              "x_v", "x_p", "v_p", "p_a", "p_b", "p_s", "q_a", "q_ref", "q_ff", "integrator", "branch",
@@ -175,7 +189,7 @@ def active_from_start(states: np.ndarray) -> bool:
 
 def run_scenario(scenario, *, supply_pa: float | None = None, law: str | None = None, fixed_point: bool = False,
                  faults: FaultSchedule | None = None, duration_s: float | None = None, seed: int = 0,
-                 record_frames: bool = False) -> InProcessRun:
+                 record_frames: bool = False, profile=None) -> InProcessRun:
     """A named scenario (hil.scenarios) in process: the bench PC asks for power and the loop."""
     from hil.bus_run import bench_frames
     from hil.closed_loop import controller_config_for
@@ -187,4 +201,5 @@ def run_scenario(scenario, *, supply_pa: float | None = None, law: str | None = 
     command, reference = bench_frames(scenario, config)
     n = round((scenario.duration_s if duration_s is None else duration_s) / config.dt)
     return run_in_process(config, bench, command=command, reference=reference, n_samples=n, scenario=scenario.name,
-                          faults=faults, fixed_point=fixed_point, seed=seed, record_frames=record_frames)
+                          faults=faults, fixed_point=fixed_point, seed=seed, record_frames=record_frames,
+                          profile=profile)

@@ -22,6 +22,21 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, *, default_scenario:
     parser.add_argument("--fixed-point", action="store_true", help="the integer (fixed-point) control law")
     parser.add_argument("--bench", help="bench file (TOML) of the plant and of the controller's datasheet values; "
                                         "default: the scenario's")
+    parser.add_argument("--profile", help="the rig's I/O profile (TOML, profiles/): its own DBC's frames, units and "
+                                          "sampling in place of dbc/bench.dbc's sensor and valve frames")
+
+
+def checked_profile(args: argparse.Namespace):
+    """(the loaded --profile or None, None) or (None, the problem in words)."""
+    if not getattr(args, "profile", None):
+        return None, None
+    from benchio.io_profile import ProfileError, load_profile
+
+    try:
+        profile = load_profile(args.profile)
+    except ProfileError as exc:
+        return None, str(exc)
+    return (None if profile.closed_by == "index" else profile), None
 
 
 def checked_scenario(args: argparse.Namespace) -> tuple[Scenario | None, str | None]:
@@ -43,6 +58,9 @@ def checked_scenario(args: argparse.Namespace) -> tuple[Scenario | None, str | N
             bench.replace(p_s=args.supply_bar * 1e5)
     except BenchFileError as exc:
         return None, str(exc)
+    args.loaded_profile, problem = checked_profile(args)
+    if problem:
+        return None, problem
     return scenario, None
 
 

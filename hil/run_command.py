@@ -81,7 +81,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         result = run_on_bus(scenario, bus=args.bus, mode=args.mode, duration_s=args.duration,
                             supply_pa=supply_pa, law=args.controller, fixed_point=args.fixed_point,
-                            log_path=args.log, faults=args.fault, fault_file=args.fault_file, seed=args.seed)
+                            log_path=args.log, faults=args.fault, fault_file=args.fault_file, seed=args.seed,
+                            profile=args.profile if args.loaded_profile is not None else None)
     except (BusConfigError, ConfigError, BenchFileError, FaultScheduleError) as exc:
         return _fail(str(exc))
     except can.CanError as exc:
@@ -100,7 +101,8 @@ def run(args: argparse.Namespace) -> int:
             write_json(m, args.json)
             print(f"  wrote {args.json}")
         if args.log:
-            print(f"  wrote {args.log} (decode: cantools decode dbc/bench.dbc < {args.log})")
+            dbc = args.loaded_profile.dbc_path if args.loaded_profile is not None else "dbc/bench.dbc"
+            print(f"  wrote {args.log} (decode: cantools decode {dbc} < {args.log})")
         if args.png:
             from hil.plots import write_png
 

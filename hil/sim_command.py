@@ -80,6 +80,8 @@ def run(args: argparse.Namespace) -> int:
         return _fail(f"--delay-samples must be >= 0, got {args.delay_samples}")
     if args.delay_samples and not args.law_only:
         return _fail("--delay-samples needs --law-only (the firmware's frames have no transport delay)")
+    if args.law_only and args.profile:
+        return _fail("--profile needs the firmware's frames (leave out --law-only)")
     if args.law_only and (args.fault or args.fault_file):
         return _fail("--fault needs the firmware (leave out --law-only)")
 
@@ -98,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
 
             schedule = fault_schedule(args)
             run = run_scenario(scenario, supply_pa=supply_pa, law=args.controller, fixed_point=args.fixed_point,
-                               faults=schedule, seed=args.seed)
+                               faults=schedule, seed=args.seed, profile=args.loaded_profile)
             trace = run.trace
     except (ConfigError, BenchFileError, CsvReferenceError, FaultScheduleError) as exc:
         return _fail(str(exc))

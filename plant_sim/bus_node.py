@@ -59,6 +59,9 @@ class PlantNodeStats:
     ignored: int = 0  # frames that are not for the bench's I/O (sensor frames, statuses, the bench PC)
     lost: int = 0  # frames the fault injector removed on their way in
     power_commands: int = 0
+    sync_frames: int = 0  # a rig profile's SYNC (the controller asking for a sample)
+    early_syncs: int = 0  # lockstep SYNC profile: SYNCs that came while our last sample was unanswered
+    enable_frames: int = 0  # a rig profile's output-enable frames of their own
     frame_errors: int = 0
     stale_commands: int = 0  # commands answering an older sample: ignored
     disabled_commands: int = 0  # commands with ValveEnable = 0
@@ -156,12 +159,23 @@ class BenchIO:
         except FrameError as exc:
             return self._dropped(exc)
         if isinstance(frame, HydraulicCommand):
-            self.stats.power_commands += 1
-            self._got_power = True
-            if frame.level != self.plant.supply.level:
-                self.plant.supply.request(frame.level)
-            return False
+            return self._power_command(frame)
         return self._valve_command(frame)
+
+    def receive_power(self, msg: can.Message) -> bool:
+        """A HydraulicCommand frame (the power unit's); False."""
+        try:
+            frame = self.codec.decode(msg)
+        except FrameError as exc:
+            return self._dropped(exc)
+        return self._power_command(frame)
+
+    def _power_command(self, frame: HydraulicCommand) -> bool:
+        self.stats.power_commands += 1
+        self._got_power = True
+        if frame.level != self.plant.supply.level:
+            self.plant.supply.request(frame.level)
+        return False
 
     def _dropped(self, exc: FrameError) -> bool:
         self.stats.frame_errors += 1
@@ -196,7 +210,7 @@ class BenchIO:
         """The sum that must equal frames_in (every frame in exactly one counter)."""
         s = self.stats
         return (s.ignored + s.lost + s.power_commands + s.frame_errors + s.stale_commands + s.late_commands
-                + s.disabled_commands + s.enabled_commands)
+                + s.disabled_commands + s.enabled_commands + s.sync_frames + s.enable_frames)
 
     def advance(self) -> None:
         """Close period k: the watchdogs, the plant faults, one plant step; then k += 1."""
@@ -261,6 +275,8 @@ class LockstepPlantNode(_PlantNode):
 
     def run(self) -> PlantNodeStats:
         self._install_signals()
+        if getattr(self.io, "on_sync", False):
+            return self._run_on_sync()
         io, stats = self.io, self.io.stats
         start = time.monotonic()
         sent_at = waiting_since = self._send(io.publish())
@@ -286,6 +302,41 @@ class LockstepPlantNode(_PlantNode):
                 sent_at = waiting_since = self._send(io.publish())
         return self._finish(start)
 
+    def _run_on_sync(self) -> PlantNodeStats:
+        """A SYNC profile in lockstep: the controller's SYNC paces the bench. Each SYNC closes the
+        period of the sample published last (one plant step with what the driver holds) and
+        publishes the next; nothing is re-sent (a lost answer is the controller's to give up).
+
+        One sample in flight: a SYNC that comes while the sample published last is still
+        unanswered (a start-up SYNC the controller sent again before our answer reached it) opens
+        nothing, or the bench would run a sample ahead of the controller's commands; unless the
+        fault injector made that sample unanswerable (then the controller gives it up and SYNCs)."""
+        io, stats = self.io, self.io.stats
+        start = waiting_since = sent_at = time.monotonic()
+        published = False
+        while not self._stop and (self.samples is None or io.k < self.samples or not published):
+            msg = self.bus.recv(timeout=self.resend_s)
+            now = time.monotonic()
+            if msg is None:
+                if now - waiting_since > self.give_up_s:
+                    raise TimeoutError(f"no SYNC for {self.give_up_s:.0f} s after sample {io.k}")
+                continue
+            if io.receive(msg):
+                stats.latencies_s.append(now - sent_at)
+            if not io.sync_requested:
+                continue
+            if published and not (io.answered or io.unanswerable):
+                io.sync_requested = False
+                stats.early_syncs += 1
+                continue
+            if published:
+                io.advance()
+                if self.samples is not None and io.k >= self.samples:
+                    break
+            sent_at = waiting_since = self._send(io.publish())
+            published = True
+        return self._finish(start)
+
 
 class RealtimePlantNode(_PlantNode):
     """The wall clock sets the pace; late commands are not waited for (the driver holds).
@@ -302,20 +353,21 @@ class RealtimePlantNode(_PlantNode):
         self._install_signals()
         io, stats = self.io, self.io.stats
         dt = io.plant.dt
+        self._on_sync = getattr(io, "on_sync", False)  # the transducers answer the controller's SYNC
         start = time.monotonic()
-        sent_at = self._send(io.publish())
+        self._sent_at = start if self._on_sync else self._send(io.publish())
         while self._more():
             due = start + (io.k + 1) * dt
-            self._receive_until(due, sent_at)
+            self._receive_until(due)
             if time.monotonic() - due > dt:
                 stats.overruns += 1
             io.advance()
-            if self._more():
+            if self._more() and not self._on_sync:
                 sleep_until(due)
-                sent_at = self._send(io.publish())
+                self._sent_at = self._send(io.publish())
         return self._finish(start)
 
-    def _receive_until(self, due: float, sent_at: float) -> None:
+    def _receive_until(self, due: float) -> None:
         """Read what arrives until the period is due (absolute deadline), and what is queued then."""
         io, stats, recv, clock, margin = self.io, self.io.stats, self.bus.recv, time.monotonic, self.hot_margin_s
         while True:
@@ -331,7 +383,9 @@ class RealtimePlantNode(_PlantNode):
                         break
                     continue
             if io.receive(msg):
-                stats.latencies_s.append(clock() - sent_at)
+                stats.latencies_s.append(clock() - self._sent_at)
+            elif self._on_sync and io.sync_requested:
+                self._sent_at = self._send(io.publish())  # the transducers' answer to SYNC
 
 
 def write_stats(stats: PlantNodeStats, path: str | None) -> None:

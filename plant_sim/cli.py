@@ -132,13 +132,33 @@ def _serve_command(args: argparse.Namespace) -> int:
         return 2
     dt = 1.0 / args.rate_hz
     plant = PlantSimulator(bench, dt=dt, supply=HydraulicPowerUnit(bench, level=args.power))
-    injector = FaultInjector(schedule, dt=dt, seed=args.seed) if schedule.faults else None
+    from benchio.io_profile import load_profile_or_report
+
+    profile, ok = load_profile_or_report(args.profile, "")
+    if not ok:
+        return 2
+    profile = None if profile is None or profile.closed_by == "index" else profile
+    try:
+        if profile is None:
+            injector = FaultInjector(schedule, dt=dt, seed=args.seed) if schedule.faults else None
+        else:
+            from plant_sim.profile_bench_io import profile_fault_injector
+
+            injector = profile_fault_injector(schedule, profile, dt=dt, seed=args.seed) if schedule.faults else None
+    except FaultScheduleError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     bus, problem, status = open_node_bus(args.bus, "plant")
     if bus is None:
         print(f"error: {problem}", file=sys.stderr)
         return status
     realtime = args.mode == "realtime"
-    io = BenchIO(plant, faults=injector, realtime=realtime)
+    if profile is None:
+        io = BenchIO(plant, faults=injector, realtime=realtime)
+    else:
+        from plant_sim.profile_bench_io import ProfileBenchIO
+
+        io = ProfileBenchIO(plant, profile, faults=injector, realtime=realtime)
     if realtime:
         report = realtime_setup(priority=args.priority, cpu=args.cpu)
         io.stats.realtime = str(report)
@@ -192,6 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
                             "sensor_offset@1:sensor=p_a,offset_bar=30; repeatable")
     serve.add_argument("--fault-file", help="a fault schedule (TOML, [[fault]] tables)")
     serve.add_argument("--seed", type=int, default=0, help="seed of the faults' noise and corruption")
+    serve.add_argument("--profile", help="the rig's I/O profile (TOML, profiles/): speak its DBC's frames")
     serve.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority in real time (1..99)")
     serve.add_argument("--cpu", type=int, help="pin the plant to this CPU (real time)")
     serve.add_argument("--hot-margin-us", type=float, default=150.0,

@@ -312,6 +312,11 @@ def _dbc_ids() -> dict[str, int]:
     return {m.name: m.frame_id for m in load_database().messages}
 
 
+def bench_frame_map() -> dict[str, frozenset[int]]:
+    """The bench DBC's frames as the fault injector names them: each frame name -> its id."""
+    return {name: frozenset((frame_id,)) for name, frame_id in _dbc_ids().items()}
+
+
 def _uniforms(seed: int, *key, n: int) -> list[float]:
     """n uniform draws in [0, 1) that are a pure function of (seed, key): BLAKE2b, 53 bits each."""
     material = repr((int(seed),) + key).encode()
@@ -348,8 +353,9 @@ class _Scheduled:
         return (k - self.k_at) % self.si.get("every_n", 1) == 0
 
 
-def _si_parameters(fault: Fault) -> dict[str, object]:
-    """A fault's parameters converted once: sensor magnitudes, leak coefficients, frame ids."""
+def _si_parameters(fault: Fault, ids: Mapping[str, frozenset[int]]) -> dict[str, object]:
+    """A fault's parameters converted once: sensor magnitudes, leak coefficients, frame ids
+    (``ids``: the role names SensorHydraulic .. ValveCommand -> the frames that play them)."""
     p = dict(fault.params)
     if "sensor" in p and fault.kind in _MAGNITUDE_NAMES:
         unit, scale = SENSORS[p["sensor"]]
@@ -358,14 +364,13 @@ def _si_parameters(fault: Fault) -> dict[str, object]:
         p["coefficient"] = p["flow_l_min_at_100_bar"] * L_PER_MIN / LEAK_REFERENCE_DROP
     if fault.kind == "spool_drift":
         p["offset"], p["rate"] = p["offset_percent"] / 100.0, p["rate_percent_per_s"] / 100.0
-    ids = _dbc_ids()
     if "frame" in p:
         choices = _FIXED_PARAMS[fault.kind]["frame"].choices
         names = tuple(c for c in choices if c != "all") if p["frame"] == "all" else (p["frame"],)
         if p["frame"] != "all" and p["frame"] not in ids:
             raise FaultScheduleError(None, "frame", f"{p['frame']} is not in the DBC")
-        p["ids"] = frozenset(ids[name] for name in names if name in ids)
-    if fault.kind == "babbling_node" and p["identifier"] in ids.values():
+        p["ids"] = frozenset().union(*(ids[name] for name in names if name in ids))
+    if fault.kind == "babbling_node" and any(p["identifier"] in v for v in ids.values()):
         raise FaultScheduleError(None, "identifier", f"0x{p['identifier']:03X} is a DBC frame; a babbler's is not")
     return p
 
@@ -379,15 +384,22 @@ class FaultInjector:
     levels (what is active at k), so skipping a call does not lose an onset or an end.
     """
 
-    def __init__(self, schedule: FaultSchedule, *, dt: float, seed: int = 0):
+    def __init__(self, schedule: FaultSchedule, *, dt: float, seed: int = 0,
+                 frames: Mapping[str, frozenset[int]] | None = None,
+                 sensor_frames: Mapping[str, frozenset[int]] | None = None):
+        """``frames``: the frame names of the faults' ``frame`` parameter -> the ids they mean
+        (default: the bench DBC's; a rig's I/O profile maps SensorHydraulic, SensorMotion,
+        SensorForce and ValveCommand to its own frames). ``sensor_frames``: each reading -> the
+        frames a dropout of it removes (default: its bench DBC frame)."""
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
         self.schedule, self.dt, self.seed = schedule, dt, int(seed)
         self.bus_capacity = int(BUS_BITRATE * dt // WORST_CASE_FRAME_BITS)
+        ids = bench_frame_map() if frames is None else frames
         scheduled = []
         for i, f in enumerate(schedule.faults):
             try:
-                si = _si_parameters(f)
+                si = _si_parameters(f, ids)
             except FaultScheduleError as exc:
                 raise FaultScheduleError(f"fault {i} ({f.kind})", exc.key, exc.problem) from exc
             k_until = None if f.until_s is None else round(f.until_s / dt)
@@ -407,9 +419,9 @@ class FaultInjector:
         self._applied: tuple[int, ...] = ()
         self._held: dict[int, float] = {}  # sensor_stuck: the value at onset
         self._delayed: dict[int, list] = {}  # release period -> frames, in order
-        ids = _dbc_ids()
-        self._sensor_frame_id = {s: ids[name] for s, name in SENSOR_FRAME_OF.items()}
-        self._valve_command_id = ids["ValveCommand"]
+        self._sensor_frame_ids = ({s: ids[name] for s, name in SENSOR_FRAME_OF.items()} if sensor_frames is None
+                                  else dict(sensor_frames))
+        self._valve_command_ids = ids["ValveCommand"]
 
     def active(self, k: int) -> tuple[Fault, ...]:
         """The faults active at sample k, in schedule order."""
@@ -492,7 +504,7 @@ class FaultInjector:
         (schedule order) act on the selected frames; frames delayed into period k come first;
         a babbler's frames precede the bench frames it leaves room for (module docstring).
         """
-        dropped = {self._sensor_frame_id[name] for name in self.dropped_sensors(k)}
+        dropped = set().union(*(self._sensor_frame_ids.get(name, ()) for name in self.dropped_sensors(k)))
         out = [m for m in messages if m.arbitration_id not in dropped]
         for s in self._bus:
             if not s.active(k) or not s.every(k):
@@ -531,7 +543,7 @@ class FaultInjector:
                 message = self._corrupted(k, s, message)
         babble = sum(s.si["frames_per_period"] for s in self._babble if s.active(k))
         if babble:
-            rank = 0 if message.arbitration_id == self._valve_command_id else 1 + len(SENSOR_FRAMES)
+            rank = 0 if message.arbitration_id in self._valve_command_ids else 1 + len(SENSOR_FRAMES)
             if rank >= self.bus_capacity - babble:
                 return None
         return message

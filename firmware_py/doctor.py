@@ -1,0 +1,209 @@
+"""``python -m firmware_py doctor``: check the rig before the firmware moves it.
+
+A checklist, each line ok / FAIL / skip (with the reason), exit status 0 only without a FAIL:
+- the CAN interface exists and is up (SocketCAN: /sys/class/net and ``ip -details -json link``);
+- its bit rate is the database's (the DBC's Baudrate attribute);
+- its controller is error-active (not error-passive, not bus-off);
+- the bus opens, and every frame the transducers publish is seen at its DBC cycle (within 25 %)
+  in the listening time, with valid E2E protection;
+- no other node commands the valve (no enabled ValveCommand on the bus);
+- the valve is at zero (the spool position monitor reads within 2 % of null);
+- the controller configuration is valid;
+- real-time privileges are granted (SCHED_FIFO and locked memory, tried in a child process).
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+
+import can
+
+from benchio.bus_spec import BusConfigError, BusSpec, open_bus, parse_bus
+from dbc import BenchCodec, FrameError, ValveCommand
+from dbc.frames import SENSOR_FRAME_TYPES, SensorMotion
+
+CYCLE_TOLERANCE = 0.25  # a frame's mean period within 25 % of its DBC cycle
+NULL_TOLERANCE = 0.02  # |x_v| for "the valve is at zero"
+
+
+@dataclass(frozen=True)
+class Check:
+    name: str
+    outcome: str  # "ok" | "FAIL" | "skip"
+    detail: str
+
+    def __str__(self) -> str:
+        return f"[{self.outcome:^4}] {self.name}: {self.detail}"
+
+
+def _ip_link(channel: str) -> dict | None:
+    try:
+        out = subprocess.run(["ip", "-details", "-json", "link", "show", channel], capture_output=True, text=True,
+                             timeout=10)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    if out.returncode != 0:
+        return None
+    try:
+        return json.loads(out.stdout)[0]
+    except (ValueError, IndexError):
+        return None
+
+
+def interface_checks(spec: BusSpec, bitrate: int) -> list[Check]:
+    """Existence, up, bit rate and controller state of a SocketCAN interface."""
+    if spec.interface != "socketcan":
+        why = f"{spec.interface} is not a SocketCAN interface"
+        return [Check(n, "skip", why) for n in ("interface up", "bit rate", "controller state")]
+    link = _ip_link(spec.channel)
+    if link is None:
+        return [Check("interface up", "FAIL", f"no network interface {spec.channel} (ip link show {spec.channel})"),
+                Check("bit rate", "skip", "no interface"), Check("controller state", "skip", "no interface")]
+    up = "UP" in link.get("flags", [])
+    checks = [Check("interface up", "ok" if up else "FAIL",
+                    f"{spec.channel} is {'up' if up else 'down (ip link set ' + spec.channel + ' up)'}")]
+    info = link.get("linkinfo", {})
+    data = info.get("info_data", {})
+    if info.get("info_kind") == "vcan":
+        checks += [Check("bit rate", "skip", "vcan: a virtual interface has no bit timing"),
+                   Check("controller state", "skip", "vcan: no CAN controller")]
+        return checks
+    got = data.get("bittiming", {}).get("bitrate")
+    checks.append(Check("bit rate", "ok" if got == bitrate else "FAIL",
+                        f"{got} bit/s, the database's {bitrate}" if got else "no bit timing reported"))
+    state = data.get("state", "unknown")
+    checks.append(Check("controller state", "ok" if state == "ERROR-ACTIVE" else "FAIL", state.lower()))
+    return checks
+
+
+def traffic_checks(bus: can.BusABC, codec: BenchCodec, listen_s: float) -> list[Check]:
+    """Listen for ``listen_s``: the transducers' frames at their cycles, no foreign valve
+    commands, the spool at null."""
+    seen: dict[int, list[float]] = {}
+    bad: dict[int, int] = {}
+    enabled_commands = 0
+    spool = None
+    end = time.monotonic() + listen_s
+    while (left := end - time.monotonic()) > 0:
+        msg = bus.recv(timeout=left)
+        if msg is None:
+            continue
+        try:
+            frame = codec.decode(msg, check_counter=False)
+        except FrameError:
+            bad[msg.arbitration_id] = bad.get(msg.arbitration_id, 0) + 1
+            continue
+        seen.setdefault(msg.arbitration_id, []).append(msg.timestamp)
+        if isinstance(frame, ValveCommand) and frame.enable:
+            enabled_commands += 1
+        elif isinstance(frame, SensorMotion):
+            spool = frame.x_v
+    checks = []
+    for frame_type in SENSOR_FRAME_TYPES:
+        ident, name = codec.frame_id(frame_type), frame_type.__name__
+        cycle = codec.cycle_time_s(frame_type)
+        times = seen.get(ident, [])
+        if len(times) < 3:
+            checks.append(Check(f"{name} every {cycle * 1e3:g} ms", "FAIL",
+                                f"{len(times)} frames in {listen_s:g} s ({bad.get(ident, 0)} failed their checks)"))
+            continue
+        period = (times[-1] - times[0]) / (len(times) - 1)
+        ok = abs(period - cycle) <= CYCLE_TOLERANCE * cycle and not bad.get(ident)
+        checks.append(Check(f"{name} every {cycle * 1e3:g} ms", "ok" if ok else "FAIL",
+                            f"{len(times)} frames, mean period {period * 1e3:.3f} ms, "
+                            f"{bad.get(ident, 0)} failed their checks"))
+    checks.append(Check("no other controller", "ok" if not enabled_commands else "FAIL",
+                        "no enabled ValveCommand on the bus" if not enabled_commands
+                        else f"{enabled_commands} enabled ValveCommands from another node"))
+    if spool is None:
+        checks.append(Check("valve at zero", "FAIL", "no spool position received"))
+    else:
+        ok = abs(spool) <= NULL_TOLERANCE
+        checks.append(Check("valve at zero", "ok" if ok else "FAIL", f"spool at {spool * 100:+.2f} %"))
+    return checks
+
+
+def _try_realtime(queue) -> None:
+    from benchio.realtime import realtime_setup
+
+    report = realtime_setup(priority=10)
+    queue.put((report.memory_locked, report.policy, report.notes))
+
+
+def realtime_check() -> Check:
+    """SCHED_FIFO and mlockall, tried in a child process (this one stays as it is)."""
+    queue = multiprocessing.get_context("fork").Queue()
+    child = multiprocessing.get_context("fork").Process(target=_try_realtime, args=(queue,))
+    child.start()
+    child.join(20)
+    try:
+        locked, policy, notes = queue.get(timeout=1)
+    except Exception:  # noqa: BLE001 - a child that could not report is a failed check
+        return Check("real-time privileges", "FAIL", "the test process did not report")
+    ok = locked and policy.startswith("SCHED_FIFO")
+    detail = f"{policy}, memory {'locked' if locked else 'not locked'}" + (f" ({'; '.join(notes)})" if notes else "")
+    return Check("real-time privileges", "ok" if ok else "FAIL", detail)
+
+
+def run_doctor(bus_text: str, *, config_path: str, listen_s: float = 2.0, out=sys.stdout) -> int:
+    """Print the checklist; 0 if nothing failed, else 1 (2: the bus specification is unusable)."""
+    from firmware_py.controller_config import ConfigError, load_controller_config
+
+    try:
+        spec = parse_bus(bus_text)
+    except BusConfigError as exc:
+        print(f"doctor: error: {exc}", file=sys.stderr)
+        return 2
+    if spec is None:
+        print("doctor: error: name the rig's bus (socketcan:can0), not auto", file=sys.stderr)
+        return 2
+    codec = BenchCodec()
+    bitrate = int(codec.database.dbc.attributes["Baudrate"].value)
+    checks = interface_checks(spec, bitrate)
+    try:
+        load_controller_config(config_path)
+        checks.append(Check("configuration", "ok", f"{config_path} is valid"))
+    except ConfigError as exc:
+        checks.append(Check("configuration", "FAIL", str(exc)))
+    try:
+        bus = open_bus(spec)
+    except can.CanError as exc:
+        checks.append(Check("bus opens", "FAIL", str(exc)))
+    else:
+        checks.append(Check("bus opens", "ok", str(spec)))
+        try:
+            checks += traffic_checks(bus, codec, listen_s)
+        finally:
+            bus.shutdown()
+    checks.append(realtime_check())
+    for check in checks:
+        print(check, file=out)
+    failed = [c for c in checks if c.outcome == "FAIL"]
+    print(f"{len(checks) - len(failed)} of {len(checks)} checks passed or skipped; "
+          f"{'the rig is ready' if not failed else 'do not run the firmware on this rig yet'}", file=out)
+    return 1 if failed else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m firmware_py doctor --bus socketcan:can0``: the checklist; its exit status."""
+    import argparse
+
+    from firmware_py.controller_config import DEFAULT_CONTROLLER_CONFIG
+
+    parser = argparse.ArgumentParser(prog="python -m firmware_py doctor", description=__doc__.splitlines()[0])
+    parser.add_argument("--bus", required=True, help="the rig's bus: socketcan:can0 (or local:CHANNEL, remote:URL)")
+    parser.add_argument("--config", default=str(DEFAULT_CONTROLLER_CONFIG), help="controller TOML to check")
+    parser.add_argument("--listen-s", type=float, default=2.0, help="how long to listen to the transducers [s]")
+    args = parser.parse_args(argv)
+    if not args.listen_s > 0.0:
+        parser.error("--listen-s must be > 0")
+    return run_doctor(args.bus, config_path=args.config, listen_s=args.listen_s)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

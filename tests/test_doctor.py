@@ -1,0 +1,63 @@
+"""`python -m firmware_py doctor`: the checklist before the firmware moves a rig, as processes on a bus."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _doctor(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "firmware_py", "doctor", *args], capture_output=True, text=True,
+                          cwd=ROOT, timeout=60)
+
+
+def _lines(out: str) -> dict[str, str]:
+    """check name -> outcome ('ok', 'FAIL', 'skip')"""
+    got = {}
+    for line in out.splitlines():
+        if line.startswith("["):
+            outcome, _, rest = line[1:].partition("]")
+            got[rest.strip().split(":")[0]] = outcome.strip()
+    return got
+
+
+def test_a_bench_that_publishes_its_transducers_at_their_cycle_passes_the_traffic_checks():
+    channel = f"local:doctor-{os.getpid()}"
+    plant = subprocess.Popen([sys.executable, "-m", "plant_sim", "serve", "--bus", channel, "--mode", "realtime",
+                              "--samples", "20000"], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        time.sleep(2.0)
+        assert plant.poll() is None, plant.stderr.read()
+        result = _doctor("--bus", channel, "--listen-s", "1.0")
+    finally:
+        plant.terminate()
+        plant.wait(timeout=20)
+    checks = _lines(result.stdout)
+    for name in ("SensorHydraulic every 1 ms", "SensorMotion every 1 ms", "SensorForce every 1 ms",
+                 "no other controller", "valve at zero", "configuration", "bus opens"):
+        assert checks[name] == "ok", result.stdout
+    assert checks["interface up"] == "skip"  # not SocketCAN: nothing to ask the kernel
+    # Exit 0 exactly when nothing failed (the real-time check depends on this machine's privileges).
+    assert result.returncode == (1 if "FAIL" in checks.values() else 0), result.stdout
+
+
+def test_a_silent_bus_fails_naming_every_missing_transducer_and_the_spool():
+    result = _doctor("--bus", f"local:doctor-silent-{os.getpid()}", "--listen-s", "0.3")
+    checks = _lines(result.stdout)
+    assert result.returncode == 1
+    assert [n for n, o in checks.items() if o == "FAIL" and n != "real-time privileges"] == [
+        "SensorHydraulic every 1 ms", "SensorMotion every 1 ms", "SensorForce every 1 ms", "valve at zero"]
+    assert "do not run the firmware on this rig yet" in result.stdout
+
+
+def test_a_missing_can_interface_is_a_failed_check_and_a_bad_bus_is_status_2():
+    result = _doctor("--bus", "socketcan:nosuchcan7", "--listen-s", "0.2")
+    assert result.returncode == 1 and _lines(result.stdout)["interface up"] == "FAIL"
+    assert "no network interface nosuchcan7" in result.stdout
+    bad = _doctor("--bus", "bogus")
+    assert bad.returncode == 2 and "bus 'bogus'" in bad.stderr and "Traceback" not in bad.stderr
