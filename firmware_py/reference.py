@@ -62,6 +62,11 @@ def _samples(seconds: float, dt: float) -> int:
     return round(seconds / dt)
 
 
+def _samples_until(seconds: float, dt: float) -> int:
+    """The first sample index k with k dt >= ``seconds`` (to within rounding: 4.0 s at 1 ms is 4000)."""
+    return math.ceil(seconds / dt - 1e-9)
+
+
 def _raised_cosine(s: float) -> tuple[float, float]:
     """w(s) rising smoothly 0 -> 1 on s in [0, 1], and dw/ds (zero slope at both ends)."""
     if s <= 0.0:
@@ -212,7 +217,8 @@ class Ramp(Reference):
 
     @property
     def length(self) -> int:
-        return _samples(self.delay + self.duration, self.dt) + 1
+        """Up to the first sample at or after the ramp's end (its value is ``end``), inclusive."""
+        return _samples_until(self.delay + self.duration, self.dt) + 1
 
     def _at(self, k: int) -> tuple[float, float]:
         t = k * self.dt - self.delay
@@ -247,14 +253,19 @@ class CsvPlayback(Reference):
         return math.floor(self._t[-1] / self.dt + 1e-9) + 1
 
     def _at(self, k: int) -> tuple[float, float]:
-        t, ts, fs = k * self.dt, self._t, self._f
-        if t <= ts[0]:
-            return fs[0], 0.0
-        if t >= ts[-1]:
-            return fs[-1], 0.0
-        i = bisect.bisect_right(ts, t) - 1
-        slope = (fs[i + 1] - fs[i]) / (ts[i + 1] - ts[i])
-        return fs[i] + slope * (t - ts[i]), slope
+        return interpolate_history(self._t, self._f, k * self.dt)
+
+
+def interpolate_history(ts: tuple[float, ...], fs: tuple[float, ...], t: float) -> tuple[float, float]:
+    """(f [N], df/dt [N/s]) of the time history (ts [s] ascending, fs [N]) at t: linear between
+    rows (the slope of the segment t lies in, that of the next one on a row), held outside."""
+    if t <= ts[0]:
+        return fs[0], 0.0
+    if t >= ts[-1]:
+        return fs[-1], 0.0
+    i = bisect.bisect_right(ts, t) - 1
+    slope = (fs[i + 1] - fs[i]) / (ts[i + 1] - ts[i])
+    return fs[i] + slope * (t - ts[i]), slope
 
 
 def _read_history(path: Path) -> tuple[tuple[float, ...], tuple[float, ...]]:
