@@ -52,5 +52,18 @@ test-vcan: $(STAMP)
 	echo "make test-vcan: socketcan tests in" $$files; \
 	$(PY) -m hil.vcan_vm --timeout 900 -- $(PY) -m pytest -m socketcan -p no:cacheprovider -p no:hypothesispytest $$files
 
+# Mutation testing of the modules that decide what reaches the valve (mutation/README.md): a score
+# per module and the surviving mutants, written to mutation/REPORT.txt. Not part of `make test`.
+# MODULES="firmware_py/supervisor.py ..." mutates those instead of mutation/config.toml's list (the
+# report is then printed only). Work directories: mutation/.work (not committed).
+.PHONY: mutation
+MUTATION_STAMP := $(VENV)/.installed-mutation-from-pyproject
+$(MUTATION_STAMP): pyproject.toml $(STAMP)
+	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[test,mutation]'
+	@touch $@
+
+mutation: $(MUTATION_STAMP)
+	$(PY) mutation/run.py $(if $(MODULES),--modules $(MODULES),--report mutation/REPORT.txt)
+
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache .hypothesis

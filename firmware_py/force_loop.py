@@ -261,9 +261,6 @@ class ForceController:
         dp_b = dp_b if dp_b > self.compensator.dp_min else self.compensator.dp_min
         return self._sigma * math.sqrt(dp_b / dp_a)
 
-    def _check(self, s: SensorSample, f_ref: float, f_ref_rate: float) -> int:
-        return input_fault(self._lim, s, f_ref, f_ref_rate)
-
 
 def law_gains(config: ControllerConfig):
     """The PI gains of the configured law: force PI for "pi", flow PI for comp1/comp2, ff's own."""

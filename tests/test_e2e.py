@@ -60,18 +60,7 @@ def test_a_long_stream_with_counter_wrap_is_accepted():
     assert receiver.lost_frames() == {}
 
 
-@given(frame=st.integers(0, 3), byte=st.integers(0, 7), pattern=st.integers(1, 255))
-def test_any_corruption_within_one_byte_is_detected(frame, byte, pattern):
-    """CRC-8 detects every error burst of up to 8 bits, the CRC byte itself included."""
-    messages = BenchCodec().encode_sensors(SAMPLE) + (BenchCodec().encode(_command(3)),)
-    msg = messages[frame]
-    data = bytearray(msg.data)
-    byte %= len(data)
-    data[byte] ^= pattern
-    with pytest.raises(E2ECrcError) as err:
-        BenchCodec().decode(_with_data(msg, bytes(data)))
-    assert err.value.frame == BenchCodec().frame_name(msg.arbitration_id)
-    assert "E2E CRC" in str(err.value)
+# Every one-byte corruption of every frame type, exhaustively: tests/test_oracles_e2e.py.
 
 
 def test_a_corrupted_frame_leaves_the_counter_state_alone():

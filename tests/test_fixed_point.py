@@ -5,10 +5,13 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from expected_figures import at_most
+from firmware_py import fixed_point
 from firmware_py.controller_config import FEEDBACKS, FF_MODELS, LAWS, SWITCHES, ConfigError, load_controller_config
 from firmware_py.force_loop import (
     FAULT_NONE,
@@ -19,7 +22,6 @@ from firmware_py.force_loop import (
     make_controller,
 )
 from firmware_py.fixed_point import (
-    FIXED_POINT_BOUND_U,
     FixedPointForceController,
     INT32_MAX,
     INT32_MIN,
@@ -227,6 +229,9 @@ VARIANTS = {  # law -> the configurations it is checked in (every switch and fee
     ]
     for law in LAWS
 }
+# The stated bound max |u_v(fixed) - u_v(float)| (FIXED_POINT.md, "The bound"): the number of the
+# document, not the module's constant (a looser constant must not loosen the test).
+STATED_BOUND_U = 2e-5
 Q_MODEL_VALID = 0.1  # m^3/s: the feed-forward flow up to which the bound is stated (FIXED_POINT.md)
 EXAMPLES = int(os.environ.get("FIXED_POINT_EXAMPLES", "60"))  # per law; FIXED_POINT.md used 1500
 
@@ -267,12 +272,12 @@ def assert_within_bound(config, sequence):
         want = float_law.step(*quantise_inputs(sample, f_ref, rate))
         got = fixed_law.step(sample, f_ref, rate)
         assert got.fault == want.fault
-        assert abs(got.u_v - want.u_v) <= FIXED_POINT_BOUND_U, (got, want)
+        assert abs(got.u_v - want.u_v) <= STATED_BOUND_U, (got, want)
         assert got.branch == want.branch
         assert abs(got.u_v) <= 1.0
         if config.law == "ff" and abs(from_q(fixed_law.q_model_prev_q, Q_MODEL_FRAC)) > Q_MODEL_VALID:
             return  # beyond the stated range of the feed-forward flow (60x the valve's rating)
-        if config.switch == "valve" and abs(want.u_v) < FIXED_POINT_BOUND_U:
+        if config.switch == "valve" and abs(want.u_v) < STATED_BOUND_U:
             return  # next step's branch is sgn(u_prev): undecidable within the bound, see FIXED_POINT.md
 
 
@@ -282,6 +287,12 @@ def assert_within_bound(config, sequence):
 def test_fixed_point_law_is_within_its_bound_of_the_float_law(law, data):
     config = data.draw(st.sampled_from(VARIANTS[law]))
     assert_within_bound(config, data.draw(sequences))
+
+
+def test_the_stated_bound_is_the_documents_and_the_modules():
+    text = (Path(__file__).parents[1] / "firmware_py" / "FIXED_POINT.md").read_text()
+    assert "`FIXED_POINT_BOUND_U = 2e-5`" in text and STATED_BOUND_U == 2e-5
+    assert fixed_point.FIXED_POINT_BOUND_U == STATED_BOUND_U
 
 
 def test_bound_holds_along_a_long_bench_like_sequence():
@@ -393,4 +404,5 @@ def test_fixed_point_tracks_the_seeds_sine_as_well_as_float(law, bench):
     config = BASE.with_bench(bench).with_changes(law=law)
     float_error = track_sine(ForceController(config), bench)
     fixed_error = track_sine(FixedPointForceController(config), bench)
-    assert abs(fixed_error - float_error) <= max(0.1 * float_error, 50.0)
+    # measured 1.3e-5 / 6.1e-5 / 4.5e-4 N (this test allowed 10 % or 50 N)
+    at_most(f"fixed_point.track_sine.{law}.fixed_minus_float_mean_abs_error_n", abs(fixed_error - float_error))

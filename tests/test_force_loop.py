@@ -4,6 +4,7 @@ import math
 
 import pytest
 
+from expected_figures import at_most
 from firmware_py import (
     BRANCH_NONE,
     BRANCH_SUPPLY,
@@ -276,9 +277,9 @@ def test_each_law_tracks_the_seed_sine_with_one_sample_of_bus_delay(bench, confi
         if k >= 250:
             errors.append(abs(f_ref - measured.f_l))
         assert out.fault == FAULT_NONE
-    limit = {"pi": 2500.0, "comp1": 2500.0, "comp2": 2500.0, "ff": 400.0}[law]
-    assert sum(errors) / len(errors) < limit
-    assert max(errors) < 3 * limit
+    # within 2x of tests/figures.json (ff: 134 / 500 N, where 400 / 1200 N were allowed)
+    at_most(f"force_loop.bus_delay_sine.{law}.mean_abs_error_n", sum(errors) / len(errors))
+    at_most(f"force_loop.bus_delay_sine.{law}.max_abs_error_n", max(errors))
 
 
 # --- discrete margins of the chosen gains (firmware_py/GAINS.md) ------------------------------

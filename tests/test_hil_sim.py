@@ -11,6 +11,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from expected_figures import about, at_most
 from firmware_py.force_loop import SensorSample
 from hil.__main__ import main as hil_main
 from hil.closed_loop import Trace, run_closed_loop
@@ -75,8 +76,18 @@ def test_at_100_bar_compensator_1_grows_at_most_half_as_much_as_pi(comp1):
     assert growth_comp1 <= 0.5 * growth_pi
 
 
-def test_feed_forward_is_within_150_n_at_250_bar():
-    assert _mean_error("ff-sine") <= 150.0
+# The runs the tests above simulate: their mean and max |error| within 2x of tests/figures.json
+# (ff-sine at 250 bar measures 29 N; this file allowed 150 N before).
+FIGURE_RUNS = [("pi-sine", 250.0), ("pi-sine", 100.0), ("comp1-sine", 250.0), ("comp1-sine", 100.0),
+               ("comp1-sine-seed-gains", 250.0), ("comp1-sine-seed-gains", 100.0), ("ff-sine", 250.0),
+               ("ff-sine", 100.0)]
+
+
+@pytest.mark.parametrize("name, supply_bar", FIGURE_RUNS)
+def test_the_tracking_errors_are_the_recorded_figures(name, supply_bar):
+    metrics = _run(name, supply_bar)[1]
+    for key in ("mean_abs_error_n", "max_abs_error_n"):
+        about(f"hil_sim.{name}.{supply_bar:g}bar.{key}", metrics[key])
 
 
 def test_feed_forward_at_100_bar_is_at_most_half_of_compensator_1():
@@ -201,7 +212,12 @@ def test_cli_writes_the_json_csv_and_png(tmp_path, capsys):
     header = paths["csv"].read_text().splitlines()[0].split(",")
     assert {"t", "f_ref", "f_l", "u_v", "x_v", "p_a", "p_b"} <= set(header)
     out = capsys.readouterr().out
-    assert "mean |error|" in out and "537" in out  # the seed's figure beside ours
+    # the table's "ours" column is this run's figures (the seed's column is a constant)
+    rows = {line.split("]")[0].strip() + "]": line.split("]")[1].split() for line in out.splitlines()
+            if line.strip().startswith(("mean |error| [N]", "max |error| [N]"))}
+    assert rows["mean |error| [N]"][0] == f"{record['mean_abs_error_n']:.0f}"
+    assert rows["max |error| [N]"][0] == f"{record['max_abs_error_n']:.0f}"
+    about("hil_sim.cli.comp2-sine.250bar.mean_abs_error_n", record["mean_abs_error_n"])
 
 
 @pytest.mark.parametrize("argv, word", [
@@ -225,4 +241,6 @@ def test_fixed_point_runs_the_same_scenario_close_to_the_float_law():
     scenario = get_scenario("comp1-sine")
     metrics = compute_metrics(run_closed_loop(scenario, fixed_point=True), scenario)
     assert metrics["fixed_point"] is True
-    assert metrics["mean_abs_error_n"] == pytest.approx(_mean_error("comp1-sine"), rel=0.2)
+    # FIXED_POINT.md: the same to the mN (measured 1.7e-5 N; this test allowed 20 %, 395 N)
+    at_most("hil_sim.comp1-sine.250bar.fixed_minus_float_mean_abs_error_n",
+            abs(metrics["mean_abs_error_n"] - _mean_error("comp1-sine")))

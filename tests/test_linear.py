@@ -206,8 +206,11 @@ def test_controller_as_gains_or_continuous_tf_agree(lin):
 def test_cli_prints_the_figures_and_writes_bode_plots(tmp_path, capsys):
     assert main(["linear", "--png", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    for text in ("x_v0 = -0.165", "p_L0 = -20.49 bar", "k_qx", "k_qp", "C_H", "G_Fqref", "5.5e-05",
-                 "25 Hz", "1 kHz, 1 delay", "UNSTABLE"):
+    # our figures (LINEAR.md), not the seed's constants the command prints beside them
+    for text in ("x_v0 = -0.1651", "p_L0 = -20.49 bar", "k_qx = 3.0440e-03", "k_qp = -1.5139e-11",
+                 "C_H = 7.2476e+11", "critical proportional gain of G_Fu : 6.993e-05 1/N",
+                 "-3 dB bandwidth              :   53.4 Hz", "natural frequency |p|/2pi    :   26.0 Hz",
+                 "1 kHz, 1 delay : GM   -2.3 dB, PM  -11.3 deg, crossover  42.4 Hz, UNSTABLE"):
         assert text in out
     pngs = sorted(tmp_path.glob("*.png"))
     assert len(pngs) == 3

@@ -1,7 +1,9 @@
 """The stepped plant against a scipy Radau reference of the same equations; determinism; batch = single.
 
 Criterion (issue 2, section 4): the load force F_L = p_A A_A - p_B A_B stays within 0.5 % of its
-range from the Radau (rtol 1e-9) solution on the 1 ms grid.
+range from the Radau (rtol 1e-9) solution on the 1 ms grid. Each case also stays within 2x of the
+error it measures (tests/figures.json: 3.8e-6, 9.1e-7, 1.9e-4), so a worse integrator fails here
+long before it breaks the criterion.
 """
 
 import math
@@ -10,6 +12,7 @@ import struct
 import numpy as np
 import pytest
 
+from expected_figures import at_most
 from plant_sim.ode_reference import ReferenceDomainError, plant_run, radau_reference, relative_error
 from plant_sim.simulator import BatchPlant, PlantSimulator
 
@@ -30,8 +33,10 @@ def test_ten_percent_valve_step_without_load_matches_radau(no_load_bench):
     u = np.full(300, 0.1)
     reference = radau_reference(no_load_bench, u)
     plant = plant_run(no_load_bench, u)
-    assert reference.f_l[-1] == pytest.approx(7.49e3, rel=0.01)
-    assert relative_error(plant, reference) < ACCURACY
+    assert reference.f_l[-1] == pytest.approx(7.49e3, abs=5.0)  # 7492.2 N at 0.3 s (was 1 %, 75 N)
+    error = relative_error(plant, reference)
+    assert error < ACCURACY
+    at_most("plant_accuracy.valve_step_10pct_no_load.f_l_error_of_range", error)
 
 
 @pytest.mark.parametrize("load", ["spring-damper", "constant force"])
@@ -45,7 +50,9 @@ def test_two_percent_step_sequence_matches_radau(bench, no_load_bench, load):
     plant = plant_run(plant_bench, TWO_PERCENT_SEQUENCE, f_ext=f_ext)
     assert np.max(np.abs(reference.state[:, 2])) < 0.1 * plant_bench.half_stroke
     assert np.ptp(reference.f_l) > 5e3  # the sequence does move the load force
-    assert relative_error(plant, reference) < ACCURACY
+    error = relative_error(plant, reference)
+    assert error < ACCURACY
+    at_most(f"plant_accuracy.two_percent_sequence.{load.replace(' ', '_')}.f_l_error_of_range", error)
 
 
 def test_reference_refuses_a_run_onto_an_end_stop(no_load_bench):
@@ -85,8 +92,9 @@ def test_batch_of_copies_equals_the_single_bench(bench):
         batch.step(u)
         for column, value, size in zip(batch.state, single.state, scale):
             assert column.shape == (n_copies,)
-            assert np.all(np.abs(column - value) <= 1e-9 * max(abs(value), size))
-    assert batch.load_force() == pytest.approx(np.full(n_copies, single.sample().f_l), rel=1e-9)
+            # numpy's and math's functions may differ in the last bit: measured <= 8.7e-19 of the size
+            assert np.all(np.abs(column - value) <= 2e-18 * max(abs(value), size))
+    assert batch.load_force() == pytest.approx(np.full(n_copies, single.sample().f_l), rel=1e-15, abs=0.0)
 
 
 def test_each_member_of_a_parameter_grid_batch_follows_its_own_run(bench):
@@ -102,4 +110,4 @@ def test_each_member_of_a_parameter_grid_batch_follows_its_own_run(bench):
     for i, member in enumerate(benches):
         alone = plant_run(member, u)
         span = np.ptp(alone.f_l)
-        assert np.max(np.abs(forces[:, i] - alone.f_l[1:])) < 1e-4 * span
+        assert np.max(np.abs(forces[:, i] - alone.f_l[1:])) <= 1e-12 * span  # measured: 0 (the same bits)

@@ -72,7 +72,7 @@ def test_specimen_break_releases_a_preloaded_spring_as_f_over_m_predicts(bench):
     assert sample.f_cell == 0.0
     force = b.k_s * x0  # p_B A_B - p_A A_A, now unopposed (toward -x_p)
     # v(dt) = F/M dt (1 - k_h dt^2 / 6M): the hydraulic spring's correction is 4e-5 here
-    assert sample.v_p == pytest.approx(force / b.mass * dt, rel=1e-3)
+    assert sample.v_p == pytest.approx(force / b.mass * dt, rel=8.5e-5)  # measured 4.2e-5
 
 
 def test_specimen_break_is_permanent_and_zeroes_the_cell_force(bench):
@@ -126,7 +126,7 @@ def test_an_external_leak_drains_its_chamber_at_beta_over_v_times_the_leak_flow(
     p0 = plant.state[index]
     plant.step(0.0)
     rate = (plant.state[index] - p0) / dt
-    assert rate == pytest.approx(-bench.beta / volume * c * (p0 - bench.p_t), rel=1e-3)
+    assert rate == pytest.approx(-bench.beta / volume * c * (p0 - bench.p_t), rel=2e-5)  # measured <= 9.2e-6
     other = plant.state[9 - index]
     assert abs(other - (rest_state(bench)[9 - index])) < 1e-3 * abs(rate * dt)  # the other barely moves
 
@@ -149,8 +149,9 @@ def test_an_internal_leak_flows_from_the_higher_to_the_lower_chamber(bench):
     _, _, _, _, p_a, p_b = plant.state
     plant.step(0.0)
     q_le = c * (p_a - p_b)  # eq 4.10; p_B > p_A at the null pressures, so oil flows into A
-    assert (plant.state[4] - p_a) / dt == pytest.approx(-bench.beta / bench.v_a0 * q_le, rel=1e-3)
-    assert (plant.state[5] - p_b) / dt == pytest.approx(bench.beta / bench.v_b0 * q_le, rel=1e-3)
+    # measured 1.25e-5, 1.24e-5 (the first instant's rate over a 10 us step)
+    assert (plant.state[4] - p_a) / dt == pytest.approx(-bench.beta / bench.v_a0 * q_le, rel=2.5e-5)
+    assert (plant.state[5] - p_b) / dt == pytest.approx(bench.beta / bench.v_b0 * q_le, rel=2.5e-5)
 
 
 def test_supply_loss_fails_the_power_unit_in_its_window(bench):

@@ -56,8 +56,8 @@ def test_closed_valve_without_leakage_holds_the_piston(no_load_bench):
     x_v, v_v, x_p, v_p, p_a, p_b = plant.state
     p_a0, p_b0 = null_pressures(no_load_bench)
     assert (x_v, v_v) == (0.0, 0.0)
-    assert abs(x_p) < 1e-12 and abs(v_p) < 1e-12
-    assert p_a == pytest.approx(p_a0, abs=1e-3) and p_b == pytest.approx(p_b0, abs=1e-3)
+    assert abs(x_p) < 2e-17 and abs(v_p) < 2e-17  # measured 9.1e-18
+    assert (p_a, p_b) == (p_a0, p_b0)  # measured: exactly
 
 
 def test_closed_valve_is_a_stiff_hydraulic_spring(no_load_bench):
@@ -65,9 +65,9 @@ def test_closed_valve_is_a_stiff_hydraulic_spring(no_load_bench):
     b = no_load_bench
     k_h = b.beta * b.area_a**2 / b.v_a0 + b.beta * b.area_b**2 / b.v_b0  # N/m, both chambers
     plant, samples = _run(b, 0.0, 1.0, f_ext=10e3)
-    assert samples[-1].x_p == pytest.approx(10e3 / k_h, rel=0.01)
-    assert samples[-1].x_p == pytest.approx(samples[-101].x_p, abs=1e-9)  # held, no drift
-    assert samples[-1].f_l == pytest.approx(10e3, rel=1e-4)  # F_L carries the force
+    assert samples[-1].x_p == pytest.approx(10e3 / k_h, rel=2.5e-4)  # measured 1.2e-4 (k_h linearised)
+    assert samples[-1].x_p == pytest.approx(samples[-101].x_p, abs=3e-14)  # held, no drift (1.3e-14)
+    assert samples[-1].f_l == pytest.approx(10e3, rel=5e-12)  # F_L carries the force (2.5e-12)
     p_a0, p_b0 = null_pressures(b)
     assert samples[-1].p_a > p_a0 and samples[-1].p_b < p_b0
 
@@ -114,13 +114,15 @@ def _closed_form_steady_speed(b, x_v):
 def test_ten_percent_step_settles_at_the_closed_form_steady_state(no_load_bench):
     b = no_load_bench
     w, f_l = _closed_form_steady_speed(b, 0.1)
-    assert f_l == pytest.approx(7.495e3, abs=5.0)  # the ~7.49 kN of MODEL.md (seed: 6.7 kN)
+    assert f_l == pytest.approx(7.495e3, abs=0.2)  # the 7495 N of MODEL.md (seed: 6.7 kN)
     _, samples = _run(b, 0.1, 1.0)
     end = samples[-1]
-    assert end.v_p == pytest.approx(-w, rel=1e-4)
-    assert end.f_l == pytest.approx(f_l, rel=1e-4)
-    assert end.p_a == pytest.approx(b.p_s - (b.area_a * w / (b.k_v * 0.1)) ** 2, abs=500.0)
-    assert end.p_b == pytest.approx(b.p_t + (b.area_b * w / (b.k_vb * 0.1)) ** 2, abs=500.0)
+    # after 1 s the slow pressure-level mode (tau ~ 0.17 s) is still there: measured 5.8e-6,
+    # 5.3e-6, 265 Pa, 343 Pa (tests/test_oracles_plant.py holds the state at 2 s to 1e-8)
+    assert end.v_p == pytest.approx(-w, rel=1.2e-5)
+    assert end.f_l == pytest.approx(f_l, rel=1.1e-5)
+    assert end.p_a == pytest.approx(b.p_s - (b.area_a * w / (b.k_v * 0.1)) ** 2, abs=530.0)
+    assert end.p_b == pytest.approx(b.p_t + (b.area_b * w / (b.k_vb * 0.1)) ** 2, abs=690.0)
 
 
 def _steady_drops(b):
@@ -132,13 +134,13 @@ def _steady_drops(b):
 def test_matched_valve_has_equal_pressure_drops_across_both_lands(matched_bench):
     """Chapter 7, eq 7.3: k_vB = alpha k_vA makes dp_SA = dp_BT in steady flow."""
     drop_sa, drop_bt = _steady_drops(matched_bench.replace(k_s=0.0, b_p=0.0))
-    assert drop_bt == pytest.approx(drop_sa, rel=1e-3)
+    assert drop_bt == pytest.approx(drop_sa, rel=2.1e-5)  # measured 1.03e-5 after 1 s
 
 
 def test_symmetric_valve_has_unequal_pressure_drops(bench):
     """Eq 7.2 with sigma = 1: dp_BT = alpha^2 dp_SA (0.5625) on the asymmetric cylinder."""
     drop_sa, drop_bt = _steady_drops(bench.replace(k_s=0.0, b_p=0.0))
-    assert drop_bt / drop_sa == pytest.approx(bench.alpha**2, rel=1e-3)
+    assert drop_bt / drop_sa == pytest.approx(bench.alpha**2, rel=1.1e-4)  # measured 5.3e-5 after 1 s
     assert drop_bt < 0.6 * drop_sa
 
 
@@ -155,7 +157,8 @@ def test_full_valve_drives_the_piston_onto_its_end_stop_and_holds_it(no_load_ben
     assert end.x_p == stop_sign * b.half_stroke and end.v_p == 0.0
     # At the stop the open valve connects one chamber to supply and the other to tank.
     fed, drained = (end.p_a, end.p_b) if u_v > 0 else (end.p_b, end.p_a)
-    assert fed == pytest.approx(b.p_s, abs=100.0) and drained == pytest.approx(b.p_t, abs=100.0)
+    # measured 1.9e-8 Pa (5 ulp of p_S) and 0; this test allowed 100 Pa
+    assert fed == pytest.approx(b.p_s, abs=4e-8) and drained == pytest.approx(b.p_t, abs=4e-8)
 
 
 @pytest.mark.parametrize("u_v, f_ext", [(0.0, -200e3), (-0.2, -300e3)])
@@ -180,7 +183,7 @@ def test_full_valve_step_is_slew_rate_limited(bench):
         v_v.append(plant.state[1])
     assert all(x <= bench.slew_rate * (k + 1) * 1e-3 + 1e-12 for k, x in enumerate(x_v))
     assert max(v_v) == bench.slew_rate  # the limit is reached and held, not exceeded
-    assert max(x_v) <= 1.0 and x_v[-1] == pytest.approx(1.0, abs=1e-5)
+    assert max(x_v) <= 1.0 and x_v[-1] == pytest.approx(1.0, abs=1e-6)  # measured 4.3e-7 short
 
 
 # --- options and bad input ------------------------------------------------------------------
@@ -192,8 +195,8 @@ def test_pressure_dependent_bulk_modulus_changes_the_transient_not_the_steady_st
     stiff_f = np.array([s.f_l for s in stiff_run])
     soft_f = np.array([s.f_l for s in soft_run])
     assert np.all(np.isfinite(soft_f))
-    assert np.max(np.abs(soft_f - stiff_f)) > 0.02 * np.ptp(stiff_f)
-    assert soft_f[-1] == pytest.approx(stiff_f[-1], rel=1e-3)  # steady state does not depend on beta
+    assert np.max(np.abs(soft_f - stiff_f)) > 0.054 * np.ptp(stiff_f)  # measured 0.108
+    assert soft_f[-1] == pytest.approx(stiff_f[-1], rel=3e-5)  # steady state does not depend on beta (1.4e-5)
 
 
 def test_batch_may_mix_constant_and_pressure_dependent_bulk_modulus(no_load_bench):
