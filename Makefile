@@ -16,7 +16,7 @@ help:
 # (Re)create the venv from the pins in pyproject.toml whenever they change.
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[test]'
+	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[sim,test]'
 	@touch $@
 
 # The main job: firmware and plant as processes on the CAN bus (vcan0 if up, else the fallback
@@ -59,7 +59,7 @@ test-vcan: $(STAMP)
 .PHONY: mutation
 MUTATION_STAMP := $(VENV)/.installed-mutation-from-pyproject
 $(MUTATION_STAMP): pyproject.toml $(STAMP)
-	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[test,mutation]'
+	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[sim,test,mutation]'
 	@touch $@
 
 mutation: $(MUTATION_STAMP)

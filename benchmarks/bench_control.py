@@ -16,7 +16,7 @@ import time
 
 from firmware_py import ForceController, SensorSample, load_controller_config
 from firmware_py.fixed_point import FixedPointForceController
-from plant_sim.bench_file import DEFAULT_BENCH, load_bench
+from benchio.bench_file import DEFAULT_BENCH, load_bench
 from plant_sim.simulator import PlantSimulator
 
 CONTROLLERS = [

@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from plant_sim.bench_file import BAR, load_bench
+from benchio.bench_file import BAR, load_bench
 from plant_sim.ode_reference import (
     RADAU_ATOL,
     lsoda_run,

@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = load_controller_config(args.config)
         if args.bench:
-            from plant_sim.bench_file import BenchFileError, load_bench
+            from benchio.bench_file import BenchFileError, load_bench
 
             try:
                 config = config.with_bench(load_bench(args.bench))

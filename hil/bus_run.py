@@ -40,7 +40,7 @@ from hil.metrics import compute_metrics
 from hil.processes import ChildDied, ProcessGroup, RunError
 from hil.recorder import BusRecorder
 from hil.scenarios import Scenario
-from plant_sim.bench_file import BAR, load_bench
+from benchio.bench_file import BAR, load_bench
 from plant_sim.faults import FaultSchedule
 
 __all__ = ["BusRunResult", "RunError", "resolve_bus", "run_on_bus", "run_problems", "write_json"]

@@ -184,7 +184,7 @@ def run_case(case: Case) -> CaseResult:
 
 
 def get_bench_half_stroke(scenario) -> float:
-    from plant_sim.bench_file import load_bench
+    from benchio.bench_file import load_bench
 
     return load_bench(scenario.bench_file).half_stroke
 

@@ -139,7 +139,7 @@ class FrameFuzzer:
 def _closed_loop(seed: int, record: bool = True) -> InProcessBench:
     from hil.bus_run import bench_frames
     from hil.closed_loop import controller_config_for
-    from plant_sim.bench_file import load_bench
+    from benchio.bench_file import load_bench
 
     scenario = get_scenario("ff-sine")
     config = controller_config_for(scenario)

@@ -26,7 +26,7 @@ from dbc.vocabulary import BenchState, FaultCode
 from firmware_py.controller_config import ControllerConfig
 from firmware_py.frame_io import FirmwareFrames
 from hil.closed_loop import Trace
-from plant_sim.bench_file import BenchParameters
+from benchio.bench_file import BenchParameters
 from plant_sim.bus_node import BenchIO
 from plant_sim.faults import FaultInjector, FaultSchedule
 from plant_sim.hydraulic_power import HydraulicPowerUnit
@@ -193,7 +193,7 @@ def run_scenario(scenario, *, supply_pa: float | None = None, law: str | None = 
     """A named scenario (hil.scenarios) in process: the bench PC asks for power and the loop."""
     from hil.bus_run import bench_frames
     from hil.closed_loop import controller_config_for
-    from plant_sim.bench_file import load_bench
+    from benchio.bench_file import load_bench
 
     supply = scenario.supply_pa if supply_pa is None else float(supply_pa)
     config = controller_config_for(scenario, law=law, supply_pa=supply)

@@ -13,7 +13,7 @@ import numpy as np
 
 from hil.closed_loop import Trace
 from hil.scenarios import Scenario
-from plant_sim.bench_file import BAR
+from benchio.bench_file import BAR
 
 METRIC_KEYS = ("scenario", "controller", "rate_hz", "supply_bar", "mean_abs_error_n", "max_abs_error_n",
                "peak_pressure_bar", "saturated_fraction")  # the figures of a run that scored

@@ -10,7 +10,7 @@ matplotlib.use("Agg")  # files only, no display
 import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 
 from hil.closed_loop import Trace  # noqa: E402
-from plant_sim.bench_file import BAR  # noqa: E402
+from benchio.bench_file import BAR  # noqa: E402
 
 KN = 1e3
 

@@ -50,7 +50,7 @@ def checked_scenario(args: argparse.Namespace) -> tuple[Scenario | None, str | N
         return None, f"--supply-bar must be a positive number of bar, got {args.supply_bar!r}"
     if getattr(args, "bench", None):
         scenario = dataclasses.replace(scenario, bench_file=str(args.bench))
-    from plant_sim.bench_file import BenchFileError, load_bench
+    from benchio.bench_file import BenchFileError, load_bench
 
     try:
         bench = load_bench(scenario.bench_file)

@@ -7,7 +7,7 @@ import math
 import sys
 
 from hil.run_arguments import add_fault_arguments, add_scenario_arguments, checked_scenario, fault_lines, outcome
-from plant_sim.bench_file import BAR
+from benchio.bench_file import BAR
 
 DEFAULT_SCENARIO = "ff-sine"
 _LOG_SUFFIXES = (".log", ".blf", ".asc")
@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     from benchio.bus_spec import BusConfigError
     from firmware_py.controller_config import ConfigError
     from hil.processes import ChildDied
-    from plant_sim.bench_file import BenchFileError
+    from benchio.bench_file import BenchFileError
     from plant_sim.faults import FaultScheduleError
 
     scenario, problem = checked_scenario(args)

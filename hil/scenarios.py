@@ -22,7 +22,7 @@ from firmware_py.reference_programs import (
     seed_sine,
     seed_steps,
 )
-from plant_sim.bench_file import BAR, DEFAULT_BENCH, MATCHED_VALVE_BENCH
+from benchio.bench_file import BAR, DEFAULT_BENCH, MATCHED_VALVE_BENCH
 
 SINE_DURATION_S = 4.0  # 4 periods of the seed's 1 Hz sine; periods 2-4 are scored
 
@@ -37,7 +37,7 @@ class Scenario:
     description: str  # one line, for ``python -m hil list``
     law: str  # default control law: "pi" | "comp1" | "comp2" | "ff"
     supply_pa: float  # default supply pressure p_S [Pa]
-    bench_file: str  # bench TOML path (plant_sim.bench_file)
+    bench_file: str  # bench TOML path (benchio.bench_file)
     duration_s: float  # simulated time [s]
     reference: Callable[[float], Reference]  # dt [s] -> the force reference
     period_s: float | None = None  # scoring: whole periods after the first; None = the whole run

@@ -18,7 +18,7 @@ from hil.run_arguments import add_fault_arguments, add_scenario_arguments, check
 from dbc.vocabulary import BenchState, FaultCode
 from hil.run_arguments import fault_lines
 from hil.scenarios import Scenario, SeedFigure, seed_figure
-from plant_sim.bench_file import BAR, BenchFileError
+from benchio.bench_file import BAR, BenchFileError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,6 +1,6 @@
 """The bench in software: the seed's nonlinear servo-actuator model (chapter 4), stepped."""
 
-from plant_sim.bench_file import BenchFileError, BenchParameters, load_bench
+from benchio.bench_file import BenchFileError, BenchParameters, load_bench
 from plant_sim.simulator import BatchPlant, PlantSample, PlantSimulator, rest_state
 
 __all__ = [

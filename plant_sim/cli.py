@@ -6,7 +6,7 @@ import argparse
 import os
 import sys
 
-from plant_sim.bench_file import BAR, DEFAULT_BENCH, BenchFileError, load_bench
+from benchio.bench_file import BAR, DEFAULT_BENCH, BenchFileError, load_bench
 
 
 def _bench_argument(parser: argparse.ArgumentParser) -> None:

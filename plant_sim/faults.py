@@ -71,7 +71,7 @@ import can
 
 from dbc.codec import SENSOR_FIELDS
 from dbc.database import load_database
-from plant_sim.bench_file import BAR, L_PER_MIN, MM
+from benchio.bench_file import BAR, L_PER_MIN, MM
 
 if TYPE_CHECKING:
     from plant_sim.simulator import PlantSimulator

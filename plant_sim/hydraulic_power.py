@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from plant_sim.bench_file import BenchParameters
+from benchio.bench_file import BenchParameters
 
 LEVELS = ("off", "low", "high")
 

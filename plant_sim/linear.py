@@ -24,7 +24,7 @@ import control as ct
 import numpy as np
 from scipy.optimize import root
 
-from plant_sim.bench_file import BAR, BenchParameters
+from benchio.bench_file import BAR, BenchParameters
 from plant_sim.model import friction_force, null_pressures, orifice_flows
 
 # The seed's figures this model is checked against (seed §5.1.2, tables 5.2 and 6.1).

@@ -25,7 +25,7 @@ from typing import Callable
 
 import numpy as np
 
-from plant_sim.bench_file import BenchParameters
+from benchio.bench_file import BenchParameters
 
 State = tuple  # (x_v, v_v, x_p, v_p, p_a, p_b): floats, or numpy arrays of one shape
 

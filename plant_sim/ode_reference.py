@@ -23,7 +23,7 @@ from typing import Sequence
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from plant_sim.bench_file import BenchParameters
+from benchio.bench_file import BenchParameters
 from plant_sim.model import SCALAR, State, constants_of, make_derivatives
 from plant_sim.simulator import DEFAULT_DT, PlantSimulator, rest_state
 

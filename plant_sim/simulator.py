@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from plant_sim.bench_file import BenchParameters
+from benchio.bench_file import BenchParameters
 from plant_sim.hydraulic_power import HydraulicPowerUnit
 from plant_sim.model import (
     ARRAY,

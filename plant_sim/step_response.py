@@ -6,7 +6,7 @@ import csv
 from dataclasses import dataclass
 from pathlib import Path
 
-from plant_sim.bench_file import BenchParameters
+from benchio.bench_file import BenchParameters
 from plant_sim.simulator import PlantSample, PlantSimulator, rest_state
 
 CSV_COLUMNS = ("t", "x_p", "v_p", "p_a", "p_b", "x_v", "f_l")

@@ -1,7 +1,7 @@
 import pytest
 from hypothesis import Phase, settings
 
-from plant_sim.bench_file import DEFAULT_BENCH, MATCHED_VALVE_BENCH, load_bench
+from benchio.bench_file import DEFAULT_BENCH, MATCHED_VALVE_BENCH, load_bench
 
 
 # No test may fail for being slow on a shared machine (speed is judged by `make bench`):

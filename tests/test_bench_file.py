@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from plant_sim.bench_file import DEFAULT_BENCH, BenchFileError, load_bench
+from benchio.bench_file import DEFAULT_BENCH, BenchFileError, load_bench
 
 
 def test_areas_are_derived_from_the_diameters(bench):

@@ -16,7 +16,7 @@ from dbc import BenchCodec, BenchCommand, ValveCommand
 from dbc.database import load_database
 from dbc.frames import HydraulicCommand
 from firmware_py.frame_io import FirmwareFrames
-from plant_sim.bench_file import load_bench
+from benchio.bench_file import load_bench
 from plant_sim.bus_node import (
     DRIVER_TIMEOUT_PERIODS,
     POWER_TIMEOUT_PERIODS,

@@ -17,7 +17,7 @@ from hil.closed_loop import controller_config_for
 from hil.fuzz import KINDS, FrameFuzzer, fuzz_firmware, fuzz_valve_driver
 from hil.in_process import InProcessBench
 from hil.scenarios import get_scenario
-from plant_sim.bench_file import load_bench
+from benchio.bench_file import load_bench
 
 FRAMES = 5000
 

@@ -17,7 +17,7 @@ from hil.__main__ import main as hil_main
 from hil.closed_loop import Trace, run_closed_loop
 from hil.metrics import METRIC_KEYS, compute_metrics
 from hil.scenarios import SCENARIOS, get_scenario
-from plant_sim.bench_file import BAR, load_bench
+from benchio.bench_file import BAR, load_bench
 from plant_sim.simulator import PlantSimulator
 
 SEED_PI_250_N = 1311.0  # seed fig. 5.11

@@ -163,7 +163,7 @@ def test_a_transducer_status_other_than_zero_makes_its_reading_invalid_and_trips
     from hil.in_process import InProcessBench  # the same rig, driven frame by frame
     from hil.bus_run import bench_frames
     from hil.closed_loop import controller_config_for
-    from plant_sim.bench_file import load_bench
+    from benchio.bench_file import load_bench
 
     config = controller_config_for(scenario)
     command, reference = bench_frames(scenario, config)

@@ -84,7 +84,7 @@ def test_a_no_load_valve_step_settles_at_the_closed_form_steady_motion(no_load_b
 
 def test_the_ten_percent_step_is_mode_ls_7_495_kn():
     """MODEL.md's figures for the default bench: |v| = 71.95 mm/s, F_L = 7495 N, 85.2 / 93.7 bar."""
-    from plant_sim.bench_file import DEFAULT_BENCH, load_bench
+    from benchio.bench_file import DEFAULT_BENCH, load_bench
 
     b = load_bench(DEFAULT_BENCH)
     w = steady_speed(b, 0.1, stribeck=False)

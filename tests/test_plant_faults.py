@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from dbc import BenchCodec, TransducerSample, ValveCommand
 from dbc.database import load_database
 from dbc.e2e_protection import crc_is_valid
-from plant_sim.bench_file import BAR, L_PER_MIN
+from benchio.bench_file import BAR, L_PER_MIN
 from plant_sim.faults import KINDS, SENSORS, Fault, FaultInjector, FaultSchedule, FaultScheduleError
 from plant_sim.model import null_pressures
 from plant_sim.simulator import BatchPlant, PlantSimulator, rest_state

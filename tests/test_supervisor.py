@@ -24,7 +24,7 @@ from firmware_py.controller_config import load_controller_config
 from firmware_py.detectors import soft_limit
 from firmware_py.force_loop import ForceController, SensorSample
 from firmware_py.supervisor import Supervisor
-from plant_sim.bench_file import load_bench
+from benchio.bench_file import load_bench
 from plant_sim.model import null_pressures
 
 BAR = 1e5
