@@ -291,6 +291,16 @@ def _validate(config: ControllerConfig) -> None:
         raise ConfigError("bench.chamber_volume_b_at_center_l", "chamber B would be empty at x_p = -L/2")
 
 
+# Feedbacks whose gains are not derived yet: refused where a person selects them (the controller
+# file, the bench PC's enable), with the reason. Measured with `hil sim` (in process, 250 bar,
+# the seed sine): the load cell sees the friction and the moving mass, and the pressure-feedback
+# gains give 36-38 kN mean error with the valve saturated half the time, against 0.03-2 kN.
+UNTUNED_FEEDBACK = {
+    "cell": "load-cell feedback is not tuned yet (with the pressure-feedback gains the seed sine tracks "
+            "to 36 kN instead of 2 kN, the valve saturated half the time); use feedback = \"pressure\"",
+}
+
+
 def load_controller_config(path: Path | str = DEFAULT_CONTROLLER_CONFIG, **overrides) -> ControllerConfig:
     """Read and validate a controller TOML, then apply ``overrides`` (SI, field names).
 
@@ -322,6 +332,8 @@ def load_controller_config(path: Path | str = DEFAULT_CONTROLLER_CONFIG, **overr
         if not isinstance(value, str) or value not in allowed:
             raise ConfigError(key, f"{value!r} is not one of {', '.join(allowed)}", path=path)
         choices[attr] = value
+    if choices.get("feedback") in UNTUNED_FEEDBACK:
+        raise ConfigError("loop.feedback", UNTUNED_FEEDBACK[choices["feedback"]], path=path)
 
     def gains(name: str) -> PIGains:
         return PIGains(kp=si[f"{name}.kp"], ki=si[f"{name}.ki"], kt=si[f"{name}.kt"])

@@ -29,7 +29,7 @@ from dbc.frames import BenchCommand, BenchReference
 from dbc.vocabulary import BenchState, FaultCode, PowerLevel, RefusalReason, Request, TripAction
 from firmware_py import detectors as det
 from firmware_py.bench_states import BenchStateMachine, Event
-from firmware_py.controller_config import ControllerConfig
+from firmware_py.controller_config import UNTUNED_FEEDBACK, ControllerConfig
 from firmware_py.force_loop import FAULT_NONE, ControlOutput, SensorSample, feedback_force, make_controller
 from firmware_py.records import record_maker
 from firmware_py.reference import Reference, _raised_cosine
@@ -412,6 +412,8 @@ class Supervisor:
             reason, why = RefusalReason.SUPPLY_NOT_AT_PRESSURE, f"p_S = {s.p_s / 1e5:.1f} bar"
         elif self.invalid & self._required():
             reason, why = RefusalReason.FEEDBACK_INVALID, self._invalid_names()
+        elif cmd.feedback in UNTUNED_FEEDBACK:
+            reason, why = RefusalReason.CONFIG, UNTUNED_FEEDBACK[cmd.feedback]
         else:
             try:
                 config = self.base_config.with_changes(law=cmd.law, switch=cmd.switch, feedback=cmd.feedback)

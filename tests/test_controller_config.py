@@ -83,6 +83,7 @@ def broken(tmp_path, old: str, new: str):
     ("tracking_per_s = 150.0", "tracking_per_s = 5000.0", "gains.pi.tracking_per_s"),
     ('model = "chambers"', 'model = "exact"', "gains.ff.model"),
     ("pressure_bar = 400.0", "pressure_bar = nan", "limits.pressure_bar"),
+    ('feedback = "pressure"', 'feedback = "cell"', "loop.feedback"),  # not tuned yet: refused, said why
 ])
 def test_broken_files_raise_config_error_naming_the_key(tmp_path, old, new, key):
     with pytest.raises(ConfigError) as info:

@@ -257,6 +257,19 @@ def test_enable_is_refused_with_invalid_feedback():
     assert rig.sup.refused == (Request.ENABLE, RefusalReason.FEEDBACK_INVALID)
 
 
+def test_enable_with_the_untuned_load_cell_feedback_is_refused_and_pressure_feedback_is_granted():
+    rig = Rig(hydraulic_request="high")
+    rig.step(reading())
+    rig.request(enable=True, feedback="cell")
+    c = rig.step(reading(), 3)
+    assert (rig.state, c.enable, c.u_v) == (S.DISABLED, False, 0.0)
+    assert rig.sup.refused == (Request.ENABLE, RefusalReason.CONFIG)
+    rig.request(enable=False, feedback="pressure")
+    rig.request(enable=True)
+    rig.step(reading())
+    assert rig.state == S.ACTIVE and rig.sup.refused == (Request.NONE, RefusalReason.NONE)
+
+
 def test_a_refused_enable_is_not_retried_until_the_request_changes():
     rig = Rig(enable=True, hold=True)
     rig.step(reading(), 2)
