@@ -2,7 +2,7 @@
 
 A checklist, each line ok / FAIL / skip (with the reason), exit status 0 only without a FAIL:
 - the CAN interface exists and is up (SocketCAN: /sys/class/net and ``ip -details -json link``);
-- its bit rate is the database's (the DBC's Baudrate attribute);
+- its bit rate is the database's (the DBC's Baudrate attribute; with ``--profile``, the rig's DBC);
 - its controller is error-active (not error-passive, not bus-off);
 - the bus opens, and every frame the transducers publish is seen at its DBC cycle (within 25 %)
   in the listening time, with valid E2E protection;
@@ -128,6 +128,69 @@ def traffic_checks(bus: can.BusABC, codec: BenchCodec, listen_s: float) -> list[
     return checks
 
 
+def profile_traffic_checks(bus: can.BusABC, profile, listen_s: float, period_s: float) -> list[Check]:
+    """The rig's own frames (an I/O profile, benchio.io_profile): each transducer message at its
+    profiled cycle with valid checks, no other controller enabling the servo amplifier, the spool
+    at null where the rig has a spool monitor. On a SYNC rig the doctor is the SYNC master while it
+    listens (a SYNC every ``period_s``; it never sends a valve command)."""
+    from dbc.rig_codec import RigCodec
+
+    rig = RigCodec(profile)
+    seen: dict[str, list[float]] = {}
+    bad: dict[str, int] = {}
+    enabled_frames = 0
+    spool = None
+    sync = rig.sync_id is not None
+    start = time.monotonic()
+    end, next_sync = start + listen_s, start
+    while (now := time.monotonic()) < end:
+        if sync and now >= next_sync:
+            bus.send(rig.sync())
+            next_sync += period_s
+        msg = bus.recv(timeout=max(0.0, min(end, next_sync if sync else end) - time.monotonic()))
+        if msg is None:
+            continue
+        if msg.arbitration_id in rig.inputs:
+            name = rig.inputs[msg.arbitration_id].name
+            try:
+                _, readings = rig.decode_inputs(msg, check_counter=False)
+            except FrameError:
+                bad[name] = bad.get(name, 0) + 1
+                continue
+            seen.setdefault(name, []).append(msg.timestamp)
+            spool = readings.get("x_v", spool)
+        elif msg.arbitration_id in (rig.valve_id, rig.enable_id):
+            try:
+                values = rig.decode_command(msg)
+            except FrameError:
+                continue
+            enabled_frames += bool(values.get("enable"))
+    checks = []
+    for name in profile.input_messages:
+        cycle = profile.frames[name].cycle_s if name in profile.frames else period_s
+        times = seen.get(name, [])
+        label = f"{name} every {cycle * 1e3:g} ms" + (" (answering SYNC)" if sync else "")
+        if len(times) < 3:
+            checks.append(Check(label, "FAIL", f"{len(times)} frames in {listen_s:g} s "
+                                               f"({bad.get(name, 0)} failed their checks)"))
+            continue
+        period = (times[-1] - times[0]) / (len(times) - 1)
+        ok = abs(period - cycle) <= CYCLE_TOLERANCE * cycle and not bad.get(name)
+        checks.append(Check(label, "ok" if ok else "FAIL", f"{len(times)} frames, mean period {period * 1e3:.3f} ms, "
+                                                            f"{bad.get(name, 0)} failed their checks"))
+    checks.append(Check("no other controller", "ok" if not enabled_frames else "FAIL",
+                        "nobody enables the servo amplifier" if not enabled_frames
+                        else f"{enabled_frames} frames from another node enable the servo amplifier"))
+    if "x_v" not in profile.inputs:
+        checks.append(Check("valve at zero", "skip", "the rig has no spool position monitor"))
+    elif spool is None:
+        checks.append(Check("valve at zero", "FAIL", "no spool position received"))
+    else:
+        ok = abs(spool) <= NULL_TOLERANCE
+        checks.append(Check("valve at zero", "ok" if ok else "FAIL", f"spool at {spool * 100:+.2f} %"))
+    return checks
+
+
 def _try_realtime(queue) -> None:
     from benchio.realtime import realtime_setup
 
@@ -150,9 +213,16 @@ def realtime_check() -> Check:
     return Check("real-time privileges", "ok" if ok else "FAIL", detail)
 
 
-def run_doctor(bus_text: str, *, config_path: str, listen_s: float = 2.0, out=sys.stdout) -> int:
-    """Print the checklist; 0 if nothing failed, else 1 (2: the bus specification is unusable)."""
+def run_doctor(bus_text: str, *, config_path: str, listen_s: float = 2.0, out=sys.stdout,
+               profile_path: str | None = None) -> int:
+    """Print the checklist; 0 if nothing failed, else 1 (2: the bus specification or the profile
+    is unusable). With ``profile_path`` the rig's own DBC and frames are checked."""
+    from benchio.io_profile import load_profile_or_report
     from firmware_py.controller_config import ConfigError, load_controller_config
+
+    profile, ok = load_profile_or_report(profile_path, "doctor: ")
+    if not ok:
+        return 2
 
     try:
         spec = parse_bus(bus_text)
@@ -163,10 +233,12 @@ def run_doctor(bus_text: str, *, config_path: str, listen_s: float = 2.0, out=sy
         print("doctor: error: name the rig's bus (socketcan:can0), not auto", file=sys.stderr)
         return 2
     codec = BenchCodec()
-    bitrate = int(codec.database.dbc.attributes["Baudrate"].value)
+    bench_frames = profile is None or profile.closed_by == "index"
+    bitrate = profile.bitrate if profile is not None else int(codec.database.dbc.attributes["Baudrate"].value)
     checks = interface_checks(spec, bitrate)
+    period_s = 1e-3
     try:
-        load_controller_config(config_path)
+        period_s = load_controller_config(config_path).dt
         checks.append(Check("configuration", "ok", f"{config_path} is valid"))
     except ConfigError as exc:
         checks.append(Check("configuration", "FAIL", str(exc)))
@@ -177,7 +249,8 @@ def run_doctor(bus_text: str, *, config_path: str, listen_s: float = 2.0, out=sy
     else:
         checks.append(Check("bus opens", "ok", str(spec)))
         try:
-            checks += traffic_checks(bus, codec, listen_s)
+            checks += (traffic_checks(bus, codec, listen_s) if bench_frames
+                       else profile_traffic_checks(bus, profile, listen_s, period_s))
         finally:
             bus.shutdown()
     checks.append(realtime_check())
@@ -198,11 +271,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m firmware_py doctor", description=__doc__.splitlines()[0])
     parser.add_argument("--bus", required=True, help="the rig's bus: socketcan:can0 (or local:CHANNEL, remote:URL)")
     parser.add_argument("--config", default=str(DEFAULT_CONTROLLER_CONFIG), help="controller TOML to check")
+    parser.add_argument("--profile", help="the rig's I/O profile (TOML): its own DBC's frames and bit rate")
     parser.add_argument("--listen-s", type=float, default=2.0, help="how long to listen to the transducers [s]")
     args = parser.parse_args(argv)
     if not args.listen_s > 0.0:
         parser.error("--listen-s must be > 0")
-    return run_doctor(args.bus, config_path=args.config, listen_s=args.listen_s)
+    return run_doctor(args.bus, config_path=args.config, listen_s=args.listen_s, profile_path=args.profile)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -61,3 +61,30 @@ def test_a_missing_can_interface_is_a_failed_check_and_a_bad_bus_is_status_2():
     assert "no network interface nosuchcan7" in result.stdout
     bad = _doctor("--bus", "bogus")
     assert bad.returncode == 2 and "bus 'bogus'" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_with_the_foreign_rig_profile_the_doctor_is_the_sync_master_and_checks_the_rigs_own_frames():
+    channel = f"local:doctor-rig-{os.getpid()}"
+    profile = str(ROOT / "profiles" / "foreign_rig.toml")
+    plant = subprocess.Popen([sys.executable, "-m", "plant_sim", "serve", "--bus", channel, "--mode", "realtime",
+                              "--samples", "20000", "--profile", profile], cwd=ROOT, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE)
+    try:
+        time.sleep(2.0)
+        assert plant.poll() is None, plant.stderr.read()
+        result = _doctor("--bus", channel, "--listen-s", "1.0", "--profile", profile)
+    finally:
+        plant.terminate()
+        plant.wait(timeout=20)
+    checks = _lines(result.stdout)
+    transducers = [n for n in checks if n.endswith("(answering SYNC)")]
+    assert len(transducers) == 6 and all(checks[n] == "ok" for n in transducers), result.stdout
+    assert checks["no other controller"] == "ok"
+    assert checks["valve at zero"] == "skip"  # this rig has no spool position monitor
+
+
+def test_a_broken_profile_is_status_2_naming_the_key(tmp_path):
+    broken = tmp_path / "rig.toml"
+    broken.write_text((ROOT / "profiles" / "foreign_rig.toml").read_text().replace("closed_by", "closed_byy", 1))
+    result = _doctor("--bus", "local:doctor-x", "--profile", str(broken))
+    assert result.returncode == 2 and "closed_by" in result.stderr and "Traceback" not in result.stderr
