@@ -20,8 +20,8 @@ from firmware_py.force_loop import (
     ForceController,
     SensorSample,
     ValveCompensator,
-    make_controller,
 )
+from firmware_py.laws import make_controller
 
 __all__ = [
     "BRANCH_NONE", "BRANCH_SUPPLY", "BRANCH_TANK", "DEFAULT_CONTROLLER_CONFIG", "FAULT_NONE",

@@ -30,7 +30,7 @@ import math
 from dataclasses import dataclass
 
 from firmware_py.controller_config import ConfigError, ControllerConfig
-from firmware_py.force_loop import (
+from firmware_py.law_contract import (
     BRANCH_NONE,
     BRANCH_SUPPLY,
     BRANCH_TANK,

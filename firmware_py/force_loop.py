@@ -36,52 +36,28 @@ import math
 from dataclasses import dataclass
 
 from firmware_py.controller_config import ControllerConfig
+from firmware_py.law_contract import (  # the contract both laws implement (re-exported here)
+    BRANCH_NONE,
+    BRANCH_SUPPLY,
+    BRANCH_TANK,
+    FAULT_NONE,
+    FAULT_NOT_FINITE,
+    FAULT_OUT_OF_RANGE,
+    ControlOutput,
+    ForceLaw,
+    SensorSample,
+    faulted_output,
+    full_scales,
+    input_fault,
+    law_gains,
+)
 from firmware_py.records import record_maker
 
-FAULT_NONE = 0
-FAULT_NOT_FINITE = 1  # a NaN or infinity in the sample or the reference
-FAULT_OUT_OF_RANGE = 2  # a finite value beyond its full scale (ControllerConfig.limits)
-
-BRANCH_NONE = 0  # law "pi": no compensator
-BRANCH_SUPPLY = 1  # x_v >= 0: the drop p_S - p_A (S->A, B->T)
-BRANCH_TANK = -1  # x_v < 0: the drop p_A - p_T (A->T, S->B)
-
-
-@dataclass(frozen=True, slots=True)
-class SensorSample:
-    """One sample of the bench's sensors, SI (seed table 2.1 plus the spool position)."""
-
-    p_a: float  # piston-side pressure [Pa]
-    p_b: float  # rod-side pressure [Pa]
-    p_s: float  # supply pressure [Pa]
-    p_t: float  # tank pressure [Pa]
-    x_p: float  # piston position [m], + to the left
-    v_p: float  # piston velocity [m/s]
-    x_v: float  # spool position, normalised [-]
-    f_cell: float  # load cell force [N]
-
-
-@dataclass(frozen=True, slots=True)
-class ControlOutput:
-    """The valve command and the info record of one step (AP_PIDInfo-like)."""
-
-    u_v: float  # valve signal, [-1, 1]
-    u_unsat: float  # before the clamp
-    f_fb: float  # force fed back [N]
-    error: float  # f_ref - f_fb [N]
-    q_ref: float  # reference flow into chamber A [m^3/s] (0 for "pi")
-    q_ff: float  # its feed-forward part [m^3/s] (0 unless "ff")
-    integrator: float  # PI integrator after this step [-] ("pi") or [m^3/s]
-    branch: int  # BRANCH_SUPPLY, BRANCH_TANK, or BRANCH_NONE
-    saturated: bool  # |u_unsat| > 1
-    fault: int  # FAULT_* (latched)
-
-
-def faulted_output(code: int) -> ControlOutput:
-    """The safe output of a latched fault: u_v = 0, everything else 0."""
-    return ControlOutput(u_v=0.0, u_unsat=0.0, f_fb=0.0, error=0.0, q_ref=0.0, q_ff=0.0,
-                         integrator=0.0, branch=BRANCH_NONE, saturated=False, fault=code)
-
+__all__ = [
+    "BRANCH_NONE", "BRANCH_SUPPLY", "BRANCH_TANK", "FAULT_NONE", "FAULT_NOT_FINITE", "FAULT_OUT_OF_RANGE",
+    "ControlOutput", "FlowFeedForward", "ForceController", "ForceLaw", "SensorSample", "ValveCompensator",
+    "faulted_output", "feedback_force", "full_scales", "input_fault", "law_gains",
+]
 
 # ControlOutput(u_v, u_unsat, f_fb, error, q_ref, q_ff, integrator, branch, saturated, fault), the
 # same record built 3x faster: the step builds one per period.
@@ -262,31 +238,6 @@ class ForceController:
         return self._sigma * math.sqrt(dp_b / dp_a)
 
 
-def law_gains(config: ControllerConfig):
-    """The PI gains of the configured law: force PI for "pi", flow PI for comp1/comp2, ff's own."""
-    return {"pi": config.force_pi, "comp1": config.flow_pi, "comp2": config.flow_pi,
-            "ff": config.ff_pi}[config.law]
-
-
-def full_scales(config: ControllerConfig) -> tuple[float, ...]:
-    """(pressure, force, force rate, position, velocity, spool) full scales, SI, for input_fault."""
-    lim = config.limits
-    return (lim.pressure, lim.force, lim.force_rate, lim.position, lim.velocity, lim.spool)
-
-
-def input_fault(scales: tuple[float, ...], s: SensorSample, f_ref: float, f_ref_rate: float) -> int:
-    """FAULT_NONE when every input is finite and within its full scale (``full_scales``), else
-    FAULT_OUT_OF_RANGE or FAULT_NOT_FINITE. Checked on the floats, so both laws fault alike."""
-    p, f, rate, x, v, spool = scales
-    if (abs(s.p_a) <= p and abs(s.p_b) <= p and abs(s.p_s) <= p and abs(s.p_t) <= p
-            and abs(s.x_p) <= x and abs(s.v_p) <= v and abs(s.x_v) <= spool
-            and abs(s.f_cell) <= f and abs(f_ref) <= f and abs(f_ref_rate) <= rate):
-        return FAULT_NONE  # NaN fails every comparison, so it cannot pass here
-    values = (s.p_a, s.p_b, s.p_s, s.p_t, s.x_p, s.v_p, s.x_v, s.f_cell, f_ref, f_ref_rate)
-    finite = all(math.isfinite(float(value)) for value in values)
-    return FAULT_OUT_OF_RANGE if finite else FAULT_NOT_FINITE
-
-
 def feedback_force(sample: SensorSample, config: ControllerConfig) -> float:
     """The force the loop controls [N]: F_L = A_A (p_A - alpha p_B) (eq 4.25) or the load cell.
 
@@ -296,12 +247,3 @@ def feedback_force(sample: SensorSample, config: ControllerConfig) -> float:
     if config.feedback == "cell":
         return sample.f_cell
     return config.area_a * (sample.p_a - config.alpha * sample.p_b)
-
-
-def make_controller(config: ControllerConfig, *, fixed_point: bool = False):
-    """The float :class:`ForceController`, or the fixed-point one of firmware_py.fixed_point."""
-    if fixed_point:
-        from firmware_py.fixed_point import FixedPointForceController
-
-        return FixedPointForceController(config)
-    return ForceController(config)

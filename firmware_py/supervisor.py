@@ -30,7 +30,8 @@ from dbc.vocabulary import BenchState, FaultCode, PowerLevel, RefusalReason, Req
 from firmware_py import detectors as det
 from firmware_py.bench_states import BenchStateMachine, Event
 from firmware_py.controller_config import UNTUNED_FEEDBACK, ControllerConfig
-from firmware_py.force_loop import FAULT_NONE, ControlOutput, SensorSample, feedback_force, make_controller
+from firmware_py.force_loop import FAULT_NONE, ControlOutput, SensorSample, feedback_force
+from firmware_py.laws import make_controller
 from firmware_py.records import record_maker
 from firmware_py.reference import Reference, _raised_cosine
 from firmware_py.reference_programs import ReferenceSelectionError, reference_from_bench

@@ -20,7 +20,8 @@ from typing import Callable
 import numpy as np
 
 from firmware_py.controller_config import ControllerConfig, load_controller_config
-from firmware_py.force_loop import SensorSample, feedback_force, make_controller
+from firmware_py.force_loop import SensorSample, feedback_force
+from firmware_py.laws import make_controller
 from hil.scenarios import Scenario, get_scenario
 from benchio.bench_file import load_bench
 from plant_sim.simulator import PlantSample, PlantSimulator

@@ -19,8 +19,8 @@ from firmware_py.force_loop import (
     FAULT_OUT_OF_RANGE,
     ForceController,
     SensorSample,
-    make_controller,
 )
+from firmware_py.laws import make_controller
 from firmware_py.fixed_point import (
     FixedPointForceController,
     INT32_MAX,
