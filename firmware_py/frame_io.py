@@ -108,6 +108,10 @@ class FirmwareFrames:
         self.bench_pc_timeout_s = BENCH_PC_TIMEOUT_S if realtime else LOCKSTEP_PEER_TIMEOUT_S
         self.timing = LoopTimingHistogram(config.safety.loop_health.deadline_fraction * config.dt)
         self.assembler = SampleAssembler()
+        # Frames far from the expected sample, kept apart (see _far_frame), with their messages
+        self._far = SampleAssembler()
+        self._far_msgs: dict[int, can.Message] = {}
+        self._far_counted = 0  # far frames since the last good sample
         self.last_index: int | None = None  # unwrapped index of the last answered sample
         self.last_command = ValveCommand(u_v=0.0, enable=False, sample_index=0)
         self.samples = 0
@@ -116,7 +120,7 @@ class FirmwareFrames:
         # frame_errors is the sum of the rejections; the rest count samples.
         self.stats = dict(frames_in=0, accepted=0, ignored=0, crc_errors=0, range_errors=0, counter_errors=0,
                           unknown_frames=0, stale_frames=0, conflicts=0, frame_errors=0,
-                          incomplete_samples=0, stale_samples=0, repeats=0, bench_errors=0)
+                          incomplete_samples=0, stale_samples=0, repeats=0, bench_errors=0, resyncs=0)
         self._bad_e2e = self._bad_sequence = 0  # sensor frames failing E2E / out of sequence since the last good sample
         self._bad_bench = 0  # BenchCommand frames failing their checks since the last good one
         self._last_sample_time = now
@@ -204,10 +208,7 @@ class FirmwareFrames:
             repeat = low == self.last_index % SAMPLE_INDEX_LOW_MODULO
             ahead = (low - self.last_index - 1) % SAMPLE_INDEX_LOW_MODULO
             if not repeat and ahead > MAX_AHEAD:
-                stats["stale_frames"] += 1
-                stats["frame_errors"] += 1
-                self._bad_sequence += 1
-                return []
+                return self._far_frame(msg, kind, low, values, now)
         assembler = self.assembler
         if assembler.conflicts(kind, low):
             stats["conflicts"] += 1
@@ -237,6 +238,51 @@ class FirmwareFrames:
             return []
         return self._on_sample(sample, now)
 
+    def _far_frame(self, msg: can.Message, kind: int, low: int, values: tuple, now: float) -> list[can.Message]:
+        """A sensor frame of a sample more than MAX_AHEAD from the expected one: a stale frame (a
+        replay, an old frame from a buffer) or the stream resuming after an outage. Counted stale
+        and kept apart, so that the current sample's frames are not disturbed. A complete sample of
+        such frames whose full index is ahead of the last is the resumed stream: it is taken (the
+        index check then faults a closed loop for the samples missed), and the alive counters
+        follow it. A lone replayed frame never completes a sample; an old sample replayed whole is
+        behind the last and is dropped."""
+        stats = self.stats
+        stats["stale_frames"] += 1
+        stats["frame_errors"] += 1
+        self._bad_sequence += 1
+        self._far_counted += 1
+        far = self._far
+        if far.empty:
+            self._far_msgs.clear()
+        try:
+            sample = far.add_values(kind, low, values)
+        except SampleMismatchError:
+            self._far_msgs.clear()
+            if not far.empty:  # the frame started a new partial sample
+                self._far_msgs[kind] = msg
+            return []
+        self._far_msgs[kind] = msg
+        if sample is None:
+            return []
+        msgs, self._far_msgs = self._far_msgs, {}
+        if self._unwrap(sample[0]) <= self.last_index:
+            return []
+        stats["resyncs"] += 1
+        if stats["resyncs"] <= LOG_FIRST_ERRORS:
+            print(f"firmware: the sensor stream resumed at sample {self._unwrap(sample[0])} after sample "
+                  f"{self.last_index}", file=self.log)
+        for m in msgs.values():  # the counters resynchronise on these frames
+            try:
+                self.codec.check_counter(m)
+            except E2ECounterError:
+                pass
+        # The far frames since the last good sample were the stream going on without us, not out
+        # of sequence: what happened is a timeout (the index check below names it).
+        self._bad_sequence = max(0, self._bad_sequence - self._far_counted)
+        self.assembler.clear()
+        self.sample_started_at = msgs[min(msgs)].timestamp
+        return self._on_sample(sample, now)
+
     def _on_sample(self, sample: tuple, now: float) -> list[can.Message]:
         """A complete sample (k, p_a, p_b, p_s, p_t, x_p, v_p, x_v, f_cell) -> its answer."""
         k, p_a, p_b, p_s, p_t, x_p, v_p, x_v, f_cell = sample
@@ -256,7 +302,7 @@ class FirmwareFrames:
                 self.sup.fault(self._sensor_cause(), f"{gap} sensor samples missing before sample {index}", now)
         self.last_index = index
         self._last_sample_time = now
-        self._bad_e2e = self._bad_sequence = 0
+        self._bad_e2e = self._bad_sequence = self._far_counted = 0
         self.samples += 1
         command = self.sup.on_sample(_sensor_sample(p_a, p_b, p_s, p_t, x_p, v_p, x_v, f_cell), now)
         self.last_command = _valve_command(command.u_v, command.enable, k)

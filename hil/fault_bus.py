@@ -31,6 +31,7 @@ def run_bus_set(bus: str, profile: str = "") -> list[dict]:
     """Each case of BUS_SET on ``bus`` (lockstep) and in process; the comparison. ``profile``: a
     rig's I/O profile (path) both runs use."""
     from hil.bus_run import run_on_bus
+    from hil.processes import ChildDied, RunError
     from hil.fault_campaign import load_case_profile
 
     loaded = load_case_profile(profile)
@@ -40,8 +41,15 @@ def run_bus_set(bus: str, profile: str = "") -> list[dict]:
     for case in bus_cases():
         scenario = get_scenario(case.scenario)
         duration = MOMENTS[case.moment][1] + 1.5
-        result = run_on_bus(scenario, bus=bus, mode="lockstep", duration_s=duration, faults=list(case.faults),
-                            announce=lambda _: None, profile=profile if loaded is not None else None)
+        local_profile = profile if loaded is not None else None
+        try:
+            result = run_on_bus(scenario, bus=bus, mode="lockstep", duration_s=duration, faults=list(case.faults),
+                                announce=lambda _: None, profile=local_profile)
+        except (RunError, ChildDied) as exc:  # a run that did not finish is a failed case, said in one line
+            rows.append({"label": case.label, "law": case.law, "moment": case.moment, "bus_first_out": "-",
+                         "in_process_first_out": "-", "bus_trip_sample": None, "in_process_trip_sample": None,
+                         "bus": bus, "same": False, "error": str(exc).splitlines()[0]})
+            continue
         local = run_scenario(scenario, faults=FaultSchedule.from_cli(list(case.faults)), duration_s=duration,
                              profile=loaded)
         bus_trips = result.firmware_stats.get("trips", [])

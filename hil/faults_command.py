@@ -77,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
         for row in bus_rows:
             print(f"bus {row['label']:26s} {row['law']:5s} first-out {row['bus_first_out']:20s} "
                   f"(in process {row['in_process_first_out']}), trip at sample {row['bus_trip_sample']} "
-                  f"(in process {row['in_process_trip_sample']}): {'same' if row['same'] else 'DIFFERENT'}")
+                  f"(in process {row['in_process_trip_sample']}): {'same' if row['same'] else 'DIFFERENT'}"
+                  + (f" ({row['error']})" if row.get("error") else ""))
         s["bus_cases"] = len(bus_rows)
         s["bus_same_as_in_process"] = sum(r["same"] for r in bus_rows)
     if args.json:

@@ -316,6 +316,33 @@ def test_lockstep_three_samples_lost_on_the_way_fault_at_the_next_sample():
     assert link.sup.first_out == FaultCode.SENSOR_E2E
 
 
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_after_an_outage_of_100_samples_the_resumed_stream_is_answered_every_sample(mode):
+    """The stream resumes far beyond the window of expected indices (MAX_AHEAD): its first complete
+    sample is taken (the index check faults the closed loop), and every later one is answered, so
+    that a lockstep bench does not wait forever and a reset can find the cause gone."""
+    link = running(mode)
+    for k in range(20, 120):
+        link.frames(k)  # published, lost on the way (the hub's counters advance)
+    commands = link.run(range(120, 140), timer=mode == "realtime")
+    assert all(len(c) == 1 for c in commands.values()), commands
+    assert [c[0].sample_index for c in commands.values()] == list(range(120, 140))
+    assert all((c[0].u_v, c[0].enable) == (0.0, False) for c in commands.values())  # the loop is open
+    assert link.sup.first_out == FaultCode.SENSOR_TIMEOUT  # what happened: the stream stopped
+    assert link.fw.stats["resyncs"] == 1 and link.fw.stats["counter_errors"] == 0
+
+
+def test_a_lone_frame_far_ahead_changes_nothing_and_costs_no_sample():
+    link = running("lockstep")
+    stray = link.frames(70)[0]  # a SensorHydraulic 50 samples ahead, CRC and counter valid
+    assert link.deliver([stray], 20 * DT) == []
+    commands = link.run(range(20, 40))
+    assert [c[0].sample_index for c in commands.values()] == list(range(20, 40))
+    assert all(c[0].enable for c in commands.values())
+    assert (link.fw.state, link.sup.first_out) == (S.ACTIVE, FaultCode.NONE)
+    assert (link.fw.stats["stale_frames"], link.fw.stats["resyncs"]) == (1, 0)
+
+
 def test_lockstep_the_timer_does_not_time_out_a_slow_peer():
     link = running("lockstep")
     link.fw.on_timer(19 * DT + 4.0)
