@@ -108,8 +108,13 @@ class CaseResult:
 
 
 def all_cases(laws=LAWS, moments=tuple(MOMENTS), profile: str = "") -> list[Case]:
+    """Every fault at every moment under every law; on a rig's profile, without the faults of
+    transducers the rig does not have (its v_p or x_v is derived: there is nothing to fail)."""
+    loaded = load_case_profile(profile)
+    absent = set() if loaded is None or loaded.closed_by == "index" else {"v_p", "x_v"} - set(loaded.inputs)
     return [Case(label, law, moment, tuple(texts), profile) for moment in moments for law in laws
-            for label, texts in fault_texts(MOMENTS[moment][1])]
+            for label, texts in fault_texts(MOMENTS[moment][1])
+            if label.split(" ")[0] not in absent]
 
 
 @functools.cache

@@ -125,3 +125,10 @@ def test_the_spool_models_release_from_an_offset_is_the_closed_form():
     for k in (0, 1, 4, 12, 29):
         t = k * CONFIG.dt
         assert out[k] == pytest.approx(x0 * (1.0 + w * t) * math.exp(-w * t), abs=1e-12), k
+
+
+def test_on_a_rig_without_velocity_and_spool_transducers_their_faults_are_not_in_the_matrix():
+    bench = {c.label for c in campaign.all_cases(laws=("pi",), moments=("peak",))}
+    rig = {c.label for c in campaign.all_cases(laws=("pi",), moments=("peak",), profile="profiles/foreign_rig.toml")}
+    missing = {label for label in bench if label.split(" ")[0] in ("v_p", "x_v")}
+    assert len(missing) == 10 and rig == bench - missing  # stuck, offset, drift, noise, dropout of each
