@@ -14,11 +14,14 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
+from dbc.vocabulary import FaultCode
 from firmware_py.controller_config import ControllerConfig
 
-FAULT_NONE = 0
-FAULT_NOT_FINITE = 1  # a NaN or infinity in the sample or the reference
-FAULT_OUT_OF_RANGE = 2  # a finite value beyond its full scale (ControllerConfig.limits)
+# The law's fault codes are the bench's own (dbc.vocabulary.FaultCode, the DBC's value table):
+# the supervisor reports what the law latched as it is.
+FAULT_NONE = int(FaultCode.NONE)
+FAULT_NOT_FINITE = int(FaultCode.NON_FINITE)  # a NaN or infinity in the sample or the reference
+FAULT_OUT_OF_RANGE = int(FaultCode.SENSOR_RANGE)  # a finite value beyond its full scale (ControllerConfig.limits)
 
 BRANCH_NONE = 0  # law "pi": no compensator
 BRANCH_SUPPLY = 1  # x_v >= 0: the drop p_S - p_A (S->A, B->T)

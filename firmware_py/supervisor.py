@@ -499,8 +499,8 @@ class Supervisor:
         else:
             out = self.controller.step(s, self.f_ref, self._f_ref_rate)
             if out.fault != FAULT_NONE:
-                self._trip(FaultCode.NON_FINITE if out.fault == 1 else FaultCode.SENSOR_RANGE, TripAction.INTERLOCK,
-                           f"the control law refused the sample (fault {out.fault})", now)
+                self._trip(FaultCode(out.fault), TripAction.INTERLOCK,
+                           f"the control law refused the sample ({FaultCode(out.fault).name.lower()})", now)
                 return self._open()
             u = out.u_v
         envelope, zone, braking_time = self._soft_limits
