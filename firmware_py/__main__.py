@@ -43,6 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--mode", choices=("lockstep", "realtime"), default="realtime",
                         help="timeouts: realtime = 3 periods; lockstep = the plant waits for us")
     parser.add_argument("--config", default=str(DEFAULT_CONTROLLER_CONFIG), help="controller TOML")
+    parser.add_argument("--resolved-config", metavar="FILE",
+                        help="a resolved configuration (JSON, SI) as a runner writes it; replaces --config and --bench")
     parser.add_argument("--bench", help="bench file whose datasheet values the controller is told "
                                         "(geometry, valve, fluid, friction); default: those in --config")
     parser.add_argument("--change", action="append", type=_parse_change, default=[], metavar="KEY=VALUE",
@@ -78,8 +80,13 @@ def main(argv: list[str] | None = None) -> int:
     if parent:
         die_with_parent(int(parent))
     try:
-        config = load_controller_config(args.config)
-        if args.bench:
+        if args.resolved_config:  # a runner's whole configuration, as it built it (resolved_config.py)
+            from firmware_py.resolved_config import read_resolved_config
+
+            config = read_resolved_config(args.resolved_config)
+        else:
+            config = load_controller_config(args.config)
+        if args.bench and not args.resolved_config:
             from benchio.bench_file import BenchFileError, load_bench
 
             try:

@@ -18,7 +18,6 @@ a failed one (the CLI exits non-zero).
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import signal
@@ -32,7 +31,9 @@ import numpy as np
 
 from benchio.bus_spec import BusSpec, open_bus, parse_bus, socketcan_status
 from dbc import BenchCodec, BenchCommand, BenchReference
+from firmware_py.controller_config import ControllerConfig
 from firmware_py.reference_programs import program_id
+from firmware_py.resolved_config import write_resolved_config
 from hil.bench_pc import BenchPC
 from hil.bus_log import BusRecord, bus_load_percent, read_record, trace_of
 from hil.closed_loop import Trace, controller_config_for
@@ -45,7 +46,6 @@ from plant_sim.faults import FaultSchedule
 
 __all__ = ["BusRunResult", "RunError", "resolve_bus", "run_on_bus", "run_problems", "write_json"]
 
-_PASSED_AS_FRAMES = ("law", "switch", "feedback")  # the bench PC selects these over the bus
 
 
 @dataclass(frozen=True)
@@ -80,20 +80,6 @@ def bench_frames(scenario: Scenario, cfg) -> tuple[BenchCommand, BenchReference]
     return command, BenchReference(amplitude=0.0, frequency=1.0, offset=0.0)
 
 
-def _changes_for_firmware(scenario: Scenario, supply_pa: float) -> list[str]:
-    """The scenario's controller changes as the firmware's ``--change KEY=VALUE`` (SI; gains by field)."""
-    args = ["--change", f"p_s={supply_pa!r}"]
-    for key, value in scenario.controller_changes:
-        if key in _PASSED_AS_FRAMES:
-            continue
-        if dataclasses.is_dataclass(value):
-            for f in dataclasses.fields(value):
-                args += ["--change", f"{key}.{f.name}={getattr(value, f.name)!r}"]
-        else:
-            args += ["--change", f"{key}={value!r}" if isinstance(value, float) else f"{key}={value}"]
-    return args
-
-
 def _pending(recorder: BusRecorder) -> bool:
     """The firmware has the bench PC's request and waits for the first sample (or has faulted)."""
     sup, status = recorder.supervisor, recorder.status
@@ -104,9 +90,10 @@ def _pending(recorder: BusRecorder) -> bool:
 
 def _run_processes(scenario: Scenario, spec: BusSpec, mode: str, supply: float, n_samples: int,
                    fixed_point: bool, recorder: BusRecorder, command: BenchCommand,
-                   reference: BenchReference, faults: list[str], seed: int, dt: float,
+                   reference: BenchReference, faults: list[str], seed: int, cfg: ControllerConfig,
                    profile: str | None = None) -> tuple[dict, dict]:
     """Start recorder, firmware, bench PC and plant; run; stop them all. (plant stats, firmware stats)."""
+    dt = cfg.dt
     # Real time on a 2-core bench PC: firmware and plant each on a core of its own (the runner,
     # a normal-priority process, takes what is left); both poll the bus without sleeping shortly
     # before their deadlines (their defaults). The figures: benchmarks/bench_hil.py.
@@ -119,8 +106,9 @@ def _run_processes(scenario: Scenario, spec: BusSpec, mode: str, supply: float, 
             notifier = can.Notifier(rec_bus, [recorder], timeout=0.05)
 
             fw_stats_path = children.path("firmware-stats.json")
-            fw_args = ["--bus", bus_arg, "--mode", mode, "--bench", scenario.bench_file, "--stats", fw_stats_path,
-                       *_changes_for_firmware(scenario, supply)]
+            # The firmware gets the configuration this run was built with, as a file (resolved_config.py).
+            resolved = write_resolved_config(cfg, children.path("controller.json"))
+            fw_args = ["--bus", bus_arg, "--mode", mode, "--resolved-config", str(resolved), "--stats", fw_stats_path]
             profile_args = ["--profile", str(profile)] if profile else []
             fw_args += profile_args
             if fixed_point:
@@ -195,7 +183,7 @@ def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "loc
         fault_args = [a for f in faults for a in ("--fault", f)] + (["--fault-file", str(fault_file)]
                                                                       if fault_file else [])
         plant_stats, fw_stats = _run_processes(scenario, spec, mode, supply, n_samples, fixed_point, recorder,
-                                               command, reference, fault_args, seed, dt, profile)
+                                               command, reference, fault_args, seed, cfg, profile)
     finally:
         signal.signal(signal.SIGTERM, previous_term)
     if profile:
