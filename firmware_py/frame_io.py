@@ -127,6 +127,7 @@ class FirmwareFrames:
         self._last_bench_time = now
         self._last_status_time = -1e9
         self._power_sent: PowerLevel | None = None
+        self._power_confirm_due = False  # send the changed HydraulicCommand again after the next sample
         self._state_sent: BenchState | None = None
         self._first_out_sent = FaultCode.NONE
         self._refused_sent = None
@@ -321,7 +322,7 @@ class FirmwareFrames:
         return self._after_command(now)
 
     def _after_command(self, now: float) -> list[can.Message]:
-        out = self._power_if_changed()
+        out = self._power_if_changed() or self._power_confirmation()
         if self.samples % STATUS_EVERY_SAMPLES == 0 or self.sup.machine.state != self._state_sent:
             out += self._statuses(now)
         if self.samples % SLOW_EVERY_SAMPLES == 0:
@@ -382,6 +383,16 @@ class FirmwareFrames:
     def _power_if_changed(self) -> list[can.Message]:
         if self.sup.power == self._power_sent or not self._commands_power():
             return []
+        self._power_confirm_due = True
+        return [self._power_command()]
+
+    def _power_confirmation(self) -> list[can.Message]:
+        """The same HydraulicCommand once more, the sample after a change: the power unit raises
+        its level only on two consecutive frames asking for it (a lone replayed frame cannot
+        pressurise the rig; a lower level is taken from one frame)."""
+        if not self._power_confirm_due:
+            return []
+        self._power_confirm_due = False
         return [self._power_command()]
 
     def _commands_power(self) -> bool:

@@ -41,6 +41,7 @@ from plant_sim.faults import FaultInjector
 from plant_sim.simulator import PlantSample, PlantSimulator
 
 HOT_MARGIN_S = 150e-6  # real time: poll the bus without sleeping from this long before each deadline
+_POWER_ORDER = {"off": 0, "low": 1, "high": 2}  # hydraulic power levels, lowest first
 DRIVER_TIMEOUT_PERIODS = 3  # the valve driver's watchdog: no valid command for this long -> u_v = 0
 POWER_TIMEOUT_PERIODS = 500  # the power unit's: no HydraulicCommand for this long -> off
 
@@ -105,6 +106,7 @@ class BenchIO:
         self._silent = 0
         self._power_silent = 0
         self._got_power = False  # a HydraulicCommand arrived this period (the power unit's watchdog)
+        self._raise_asked: str | None = None  # a higher power level one frame asked for (a second must confirm)
         self._valve_id = self.codec.frame_id(ValveCommand)
         self._power_id = self.codec.frame_id(HydraulicCommand)
         self._decode_valve = self.codec.values_decoder(ValveCommand)
@@ -171,10 +173,21 @@ class BenchIO:
         return self._power_command(frame)
 
     def _power_command(self, frame: HydraulicCommand) -> bool:
+        """A lower (or the same) level at once; a higher one only when two consecutive frames ask
+        for it (the controller sends a change twice): one replayed or stray frame that passed the
+        alive counter's window cannot pressurise the rig."""
         self.stats.power_commands += 1
         self._got_power = True
-        if frame.level != self.plant.supply.level:
-            self.plant.supply.request(frame.level)
+        level = frame.level
+        if _POWER_ORDER[level] <= _POWER_ORDER[self.plant.supply.level]:
+            self._raise_asked = None
+            if level != self.plant.supply.level:
+                self.plant.supply.request(level)
+        elif self._raise_asked == level:
+            self._raise_asked = None
+            self.plant.supply.request(level)
+        else:
+            self._raise_asked = level
         return False
 
     def _dropped(self, exc: FrameError) -> bool:

@@ -136,17 +136,30 @@ def test_the_watchdog_closes_the_valve_after_3_periods_without_a_valid_command(r
 
 # --- the power unit ---------------------------------------------------------------------------------
 
-def test_the_power_unit_follows_hydraulic_command():
+def test_the_power_unit_lowers_on_one_hydraulic_command_and_raises_on_two_in_a_row():
     b = bench_io(power="off")
-    for level in ("low", "high", "off", "high"):
-        period(b, power(level))
-        assert b.plant.supply.level == level
-    assert b.stats.power_commands == 4 and accounted(b)
+    for level, frames in (("low", 2), ("high", 2), ("off", 1), ("high", 2)):
+        for i in range(frames):
+            before = b.plant.supply.level
+            period(b, power(level))
+            assert b.plant.supply.level == (level if i == frames - 1 else before)
+    assert b.stats.power_commands == 7 and accounted(b)
+
+
+def test_a_lone_frame_asking_for_more_power_is_not_taken():
+    """A replayed or stray HydraulicCommand (its counter in the window) between the controller's
+    own 'off' frames never pressurises the rig."""
+    b = bench_io(power="off")
+    for _ in range(5):
+        period(b, power("high"), power("off"))
+        assert b.plant.supply.level == "off"
+    period(b, power("low"), power("high"))  # two frames, but not asking for the same level
+    assert b.plant.supply.level == "off"
 
 
 def _silent_power_periods_until_off() -> int:
     b = bench_io(power="off")
-    period(b, power("low"))
+    period(b, power("low"), power("low"))  # a raise: the change and its confirmation
     for n in range(1, POWER_TIMEOUT_PERIODS + 10):
         period(b)
         if b.plant.supply.level != "low":
