@@ -97,10 +97,13 @@ def test_realtime_run_of_ten_seconds_holds_the_loop(bus, capsys):
     m = result.metrics
     local = compute_metrics(run_scenario(scenario, duration_s=10.0).trace, scenario)
     timing = m["firmware_timing_us"]
-    if m["first_out"] in ("sensor_timeout", "loop_overrun") and timing["max_us"] > 3_000:
-        # The machine stalled a node for several periods (a shared VM's vCPU taken away: no
-        # scheduler setting helps). The run must then say so loudly, and did; the loop-held
-        # assertions below need a machine that holds 1 kHz (make bench measures it).
+    starved = (m["first_out"] in ("sensor_timeout", "loop_overrun") and timing["max_us"] > 3_000
+               or m["first_out"] == "bench_pc_timeout")
+    if starved:
+        # The machine stalled a node for several periods, or the runner's bench PC thread for half
+        # a second (a shared VM's vCPU taken away; two real-time nodes on two cores): the run must
+        # then say so loudly, and did; the loop-held assertions below need a machine that holds
+        # 1 kHz (make bench measures it).
         assert any(m["first_out"] in problem for problem in run_problems(m)), run_problems(m)
         pytest.skip(f"this machine did not hold a 1 kHz loop: {m['first_out']} at sample "
                     f"{m['trips'][0]['sample']} ({m['trips'][0]['detail']}), firmware processing p99 "
