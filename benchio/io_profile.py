@@ -292,7 +292,7 @@ def _frames(path: Path, db, table: dict, inputs, status, valve, enable) -> dict[
     return out
 
 
-def load_profile_or_report(path: str | None, prefix: str, err=None) -> tuple[IOProfile | None, bool]:
+def load_profile_or_report(path: str | None, prefix: str) -> tuple[IOProfile | None, bool]:
     """A command line's ``--profile``: (the profile or None, ok). A broken one is printed as
     ``<prefix>error: ...`` (the key named) and (None, False) returned: the caller exits with 2."""
     import sys
@@ -302,5 +302,5 @@ def load_profile_or_report(path: str | None, prefix: str, err=None) -> tuple[IOP
     try:
         return load_profile(path), True
     except ProfileError as exc:
-        print(f"{prefix}error: {exc}", file=sys.stderr if err is None else err)
+        print(f"{prefix}error: {exc}", file=sys.stderr)
         return None, False

@@ -105,27 +105,31 @@ def traffic_checks(bus: can.BusABC, codec: BenchCodec, listen_s: float) -> list[
             spool = frame.x_v
     checks = []
     for frame_type in SENSOR_FRAME_TYPES:
-        ident, name = codec.frame_id(frame_type), frame_type.__name__
-        cycle = codec.cycle_time_s(frame_type)
-        times = seen.get(ident, [])
-        if len(times) < 3:
-            checks.append(Check(f"{name} every {cycle * 1e3:g} ms", "FAIL",
-                                f"{len(times)} frames in {listen_s:g} s ({bad.get(ident, 0)} failed their checks)"))
-            continue
-        period = (times[-1] - times[0]) / (len(times) - 1)
-        ok = abs(period - cycle) <= CYCLE_TOLERANCE * cycle and not bad.get(ident)
-        checks.append(Check(f"{name} every {cycle * 1e3:g} ms", "ok" if ok else "FAIL",
-                            f"{len(times)} frames, mean period {period * 1e3:.3f} ms, "
-                            f"{bad.get(ident, 0)} failed their checks"))
+        ident, cycle = codec.frame_id(frame_type), codec.cycle_time_s(frame_type)
+        checks.append(_cycle_check(f"{frame_type.__name__} every {cycle * 1e3:g} ms", seen.get(ident, []), cycle,
+                                   bad.get(ident, 0), listen_s))
     checks.append(Check("no other controller", "ok" if not enabled_commands else "FAIL",
                         "no enabled ValveCommand on the bus" if not enabled_commands
                         else f"{enabled_commands} enabled ValveCommands from another node"))
-    if spool is None:
-        checks.append(Check("valve at zero", "FAIL", "no spool position received"))
-    else:
-        ok = abs(spool) <= NULL_TOLERANCE
-        checks.append(Check("valve at zero", "ok" if ok else "FAIL", f"spool at {spool * 100:+.2f} %"))
+    checks.append(_spool_check(spool))
     return checks
+
+
+def _cycle_check(label: str, times: list[float], cycle: float, bad: int, listen_s: float) -> Check:
+    """A transducer frame seen at its cycle (within CYCLE_TOLERANCE) and none failing its checks."""
+    if len(times) < 3:
+        return Check(label, "FAIL", f"{len(times)} frames in {listen_s:g} s ({bad} failed their checks)")
+    period = (times[-1] - times[0]) / (len(times) - 1)
+    ok = abs(period - cycle) <= CYCLE_TOLERANCE * cycle and not bad
+    return Check(label, "ok" if ok else "FAIL",
+                 f"{len(times)} frames, mean period {period * 1e3:.3f} ms, {bad} failed their checks")
+
+
+def _spool_check(spool: float | None) -> Check:
+    if spool is None:
+        return Check("valve at zero", "FAIL", "no spool position received")
+    ok = abs(spool) <= NULL_TOLERANCE
+    return Check("valve at zero", "ok" if ok else "FAIL", f"spool at {spool * 100:+.2f} %")
 
 
 def profile_traffic_checks(bus: can.BusABC, profile, listen_s: float, period_s: float) -> list[Check]:
@@ -168,26 +172,13 @@ def profile_traffic_checks(bus: can.BusABC, profile, listen_s: float, period_s: 
     checks = []
     for name in profile.input_messages:
         cycle = profile.frames[name].cycle_s if name in profile.frames else period_s
-        times = seen.get(name, [])
         label = f"{name} every {cycle * 1e3:g} ms" + (" (answering SYNC)" if sync else "")
-        if len(times) < 3:
-            checks.append(Check(label, "FAIL", f"{len(times)} frames in {listen_s:g} s "
-                                               f"({bad.get(name, 0)} failed their checks)"))
-            continue
-        period = (times[-1] - times[0]) / (len(times) - 1)
-        ok = abs(period - cycle) <= CYCLE_TOLERANCE * cycle and not bad.get(name)
-        checks.append(Check(label, "ok" if ok else "FAIL", f"{len(times)} frames, mean period {period * 1e3:.3f} ms, "
-                                                            f"{bad.get(name, 0)} failed their checks"))
+        checks.append(_cycle_check(label, seen.get(name, []), cycle, bad.get(name, 0), listen_s))
     checks.append(Check("no other controller", "ok" if not enabled_frames else "FAIL",
                         "nobody enables the servo amplifier" if not enabled_frames
                         else f"{enabled_frames} frames from another node enable the servo amplifier"))
-    if "x_v" not in profile.inputs:
-        checks.append(Check("valve at zero", "skip", "the rig has no spool position monitor"))
-    elif spool is None:
-        checks.append(Check("valve at zero", "FAIL", "no spool position received"))
-    else:
-        ok = abs(spool) <= NULL_TOLERANCE
-        checks.append(Check("valve at zero", "ok" if ok else "FAIL", f"spool at {spool * 100:+.2f} %"))
+    checks.append(_spool_check(spool) if "x_v" in profile.inputs
+                  else Check("valve at zero", "skip", "the rig has no spool position monitor"))
     return checks
 
 

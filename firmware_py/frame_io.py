@@ -74,6 +74,15 @@ LOCKSTEP_PEER_TIMEOUT_S = 5.0  # lockstep: only a dead peer is a timeout
 BENCH_PC_TIMEOUT_S = 0.5  # five BenchCommand periods
 LOG_FIRST_ERRORS, LOG_EVERY_ERRORS = 20, 1000
 
+# The FRAME_BUCKETS counter of a frame a decoder refused, by the check that refused it.
+_REFUSAL_BUCKETS = ((SignalRangeError, "range_errors"), (E2ECrcError, "crc_errors"),
+                    (E2ECounterError, "counter_errors"))
+
+
+def _bucket_of(exc: FrameError) -> str:
+    return next((bucket for kind, bucket in _REFUSAL_BUCKETS if isinstance(exc, kind)), "unknown_frames")
+
+
 _sensor_sample = record_maker(SensorSample)  # SensorSample(*readings), built 2-3x faster
 _valve_command = record_maker(ValveCommand)  # ValveCommand(u_v, enable, sample_index)
 
@@ -159,12 +168,8 @@ class FirmwareFrames:
                 return self._on_sensor_values(msg, sensor[0], values, now)
         try:
             frame = self.codec.decode(msg, check_counter=False)
-        except SignalRangeError as exc:
-            return self._rejected(msg, exc, "range_errors", now)
-        except E2ECrcError as exc:
-            return self._rejected(msg, exc, "crc_errors", now)
         except FrameError as exc:
-            return self._rejected(msg, exc, "unknown_frames", now)
+            return self._rejected(msg, exc, _bucket_of(exc), now)
         if isinstance(frame, SENSOR_FRAME_TYPES):
             return self._on_sensor_values(msg, KIND_OF[type(frame)], self.codec.field_values(frame), now)
         if isinstance(frame, (BenchCommand, BenchReference)):
@@ -266,11 +271,12 @@ class FirmwareFrames:
         if sample is None:
             return []
         msgs, self._far_msgs = self._far_msgs, {}
-        if self._unwrap(sample[0]) <= self.last_index:
+        resumed = self._unwrap(sample[0])
+        if resumed <= self.last_index:
             return []
         stats["resyncs"] += 1
         if stats["resyncs"] <= LOG_FIRST_ERRORS:
-            print(f"firmware: the sensor stream resumed at sample {self._unwrap(sample[0])} after sample "
+            print(f"firmware: the sensor stream resumed at sample {resumed} after sample "
                   f"{self.last_index}", file=self.log)
         for m in msgs.values():  # the counters resynchronise on these frames
             try:

@@ -26,12 +26,12 @@ import sys
 import can
 
 from benchio.io_profile import IOProfile
-from dbc import E2ECounterError, E2ECrcError, FrameError, SignalRangeError, ValveCommand
+from dbc import FrameError, ValveCommand
 from dbc.frames import SAMPLE_INDEX_MODULO
 from dbc.rig_codec import RigCodec
 from firmware_py.controller_config import ControllerConfig
 from firmware_py.detectors import SENSOR_NAMES, mask
-from firmware_py.frame_io import LOG_FIRST_ERRORS, FirmwareFrames
+from firmware_py.frame_io import LOG_FIRST_ERRORS, FirmwareFrames, _bucket_of
 
 ENABLE_EVERY_SAMPLES = 100  # an enable frame of its own: every change, and at least this often
 LOCKSTEP_SYNC_WAIT_S = 0.05  # lockstep: a sample incomplete this long after its SYNC is given up
@@ -121,14 +121,8 @@ class ProfileFrames(FirmwareFrames):
         self.stats["frames_in"] += 1
         try:
             name, readings = self.rig.decode_inputs(msg)
-        except SignalRangeError as exc:
-            return self._rejected(msg, exc, "range_errors", now)
-        except E2ECrcError as exc:
-            return self._rejected(msg, exc, "crc_errors", now)
-        except E2ECounterError as exc:
-            return self._rejected(msg, exc, "counter_errors", now)
         except FrameError as exc:
-            return self._rejected(msg, exc, "unknown_frames", now)
+            return self._rejected(msg, exc, _bucket_of(exc), now)
         if self._sync_every and self._sync_sent_at is None:
             self.stats["stale_frames"] += 1  # an answer before any SYNC of ours
             self.stats["frame_errors"] += 1
