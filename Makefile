@@ -44,13 +44,14 @@ vcan:
 
 # The tests marked socketcan: natively where vcan0 works, else in a QEMU VM (hil/VCAN_VM.md).
 # Collection runs on the host, so that the slow VM imports only the files holding such tests;
-# hypothesis's pytest plugin is left out there (its import alone costs ~20-40 s in the VM).
+# hypothesis's pytest plugin is left out there (its import alone costs ~20-40 s in the VM). Timeouts are
+# generous: under software emulation one end-to-end test has taken over 300 s (VM runs of 465-670 s).
 test-vcan: $(STAMP)
 	@$(PY) -m hil.vcan_vm --check >/dev/null 2>&1 || scripts/install-vcan-vm-deps.sh
 	@files=$$($(PY) -m pytest -q --collect-only -m socketcan -p no:cacheprovider | sed -n 's/::.*//p' | sort -u); \
 	[ -n "$$files" ] || { echo "make test-vcan: no test is marked socketcan" >&2; exit 5; }; \
 	echo "make test-vcan: socketcan tests in" $$files; \
-	$(PY) -m hil.vcan_vm --timeout 900 -- $(PY) -m pytest -m socketcan -p no:cacheprovider -p no:hypothesispytest $$files
+	$(PY) -m hil.vcan_vm --timeout 2400 -- $(PY) -m pytest -m socketcan -p no:cacheprovider -p no:hypothesispytest --timeout 1200 $$files
 
 # Mutation testing of the modules that decide what reaches the valve (mutation/README.md): a score
 # per module and the surviving mutants, written to mutation/REPORT.txt. Not part of `make test`.
