@@ -92,6 +92,7 @@ LAYOUTS = {
     )),
     HydraulicCommand: ("HydraulicCommand", (
         ("level", "PowerLevel", CHOICE),
+        ("sample_index", "SampleIndexEcho", INDEX),
     )),
     ControllerStatus: ("ControllerStatus", (
         ("state", "ControllerState", CHOICE),

@@ -105,9 +105,10 @@ class LoopTiming:
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class HydraulicCommand:
-    """Controller -> power unit (frame HydraulicCommand), 10 Hz and on change."""
+    """Controller -> power unit (frame HydraulicCommand), 10 Hz and on change (sent twice)."""
 
     level: str  # "off" | "low" | "high"
+    sample_index: int = 0  # the newest sample's index modulo 65536: its freshness (a replay is older)
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)

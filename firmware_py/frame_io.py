@@ -394,8 +394,8 @@ class FirmwareFrames:
 
     def _power_confirmation(self) -> list[can.Message]:
         """The same HydraulicCommand once more, the sample after a change: the power unit raises
-        its level only on two consecutive frames asking for it (a lone replayed frame cannot
-        pressurise the rig; a lower level is taken from one frame)."""
+        its level only on two frames in a row asking for it, the second of a newer sample (a
+        lone stray frame cannot pressurise the rig; a lower level is taken from one frame)."""
         if not self._power_confirm_due:
             return []
         self._power_confirm_due = False
@@ -407,8 +407,11 @@ class FirmwareFrames:
         return self.sup.state not in (BenchState.NOT_READY, BenchState.INIT) or self._power_sent is not None
 
     def _power_command(self) -> can.Message:
+        """The power level, stamped with the newest sample's index: the power unit takes no
+        command older than the last it took, so a replayed frame is refused."""
         self._power_sent = self.sup.power
-        return self._encode(HydraulicCommand(level=name_of(self.sup.power)))
+        index = 0 if self.last_index is None else self.last_index % SAMPLE_INDEX_MODULO
+        return self._encode(HydraulicCommand(level=name_of(self.sup.power), sample_index=index))
 
     def _status_if_changed(self) -> list[can.Message]:
         changed = (self.sup.state != self._state_sent or self.sup.first_out != self._first_out_sent

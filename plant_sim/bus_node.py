@@ -7,7 +7,8 @@
   or k - 1 arriving late in real time); a disabling command (ValveEnable = 0) is applied whatever
   its index, since it can only close the valve. Without a valid command for 3 periods its
   watchdog closes the valve (u_v = 0);
-- the power unit follows HydraulicCommand; without one for 500 periods (0.5 s) it goes off.
+- the power unit follows HydraulicCommand (none older than the last it took; a raise on two
+  frames in a row); without one for 500 periods (0.5 s) it goes off.
 
 Two ways to keep time around it:
 - :class:`LockstepPlantNode`: sample k+1 exists only once the command answering sample k has
@@ -59,7 +60,8 @@ class PlantNodeStats:
     frames_in: int = 0  # every frame received = ignored + lost + frame_errors + power + the valve commands
     ignored: int = 0  # frames that are not for the bench's I/O (sensor frames, statuses, the bench PC)
     lost: int = 0  # frames the fault injector removed on their way in
-    power_commands: int = 0
+    power_commands: int = 0  # HydraulicCommand frames the power unit took (not older than the last)
+    stale_power_commands: int = 0  # HydraulicCommand frames older than the last taken (a replay): ignored
     sync_frames: int = 0  # a rig profile's SYNC (the controller asking for a sample)
     early_syncs: int = 0  # lockstep SYNC profile: SYNCs that came while our last sample was unanswered
     enable_frames: int = 0  # a rig profile's output-enable frames of their own
@@ -106,7 +108,8 @@ class BenchIO:
         self._silent = 0
         self._power_silent = 0
         self._got_power = False  # a HydraulicCommand arrived this period (the power unit's watchdog)
-        self._raise_asked: str | None = None  # a higher power level one frame asked for (a second must confirm)
+        self._raise_asked: tuple[str, int] | None = None  # (a higher level, the index of the frame asking for it)
+        self._power_index: int | None = None  # the sample index of the last HydraulicCommand taken
         self._valve_id = self.codec.frame_id(ValveCommand)
         self._power_id = self.codec.frame_id(HydraulicCommand)
         self._decode_valve = self.codec.values_decoder(ValveCommand)
@@ -173,21 +176,28 @@ class BenchIO:
         return self._power_command(frame)
 
     def _power_command(self, frame: HydraulicCommand) -> bool:
-        """A lower (or the same) level at once; a higher one only when two consecutive frames ask
-        for it (the controller sends a change twice): one replayed or stray frame that passed the
-        alive counter's window cannot pressurise the rig."""
+        """A frame whose sample index is older than the last one taken is a replay: ignored (and
+        it does not feed the watchdog). Otherwise a lower (or the same) level at once; a higher one
+        only when two frames in a row ask for it, the second of a newer sample (the controller
+        sends a change twice): one stray frame that passed the alive counter cannot pressurise the
+        rig. After the watchdog fired, the next frame's index is taken as the new start."""
+        index = frame.sample_index
+        if self._power_index is not None and _is_older(index, self._power_index):
+            self.stats.stale_power_commands += 1
+            return False
         self.stats.power_commands += 1
         self._got_power = True
-        level = frame.level
+        self._power_index = index
+        level, asked = frame.level, self._raise_asked
         if _POWER_ORDER[level] <= _POWER_ORDER[self.plant.supply.level]:
             self._raise_asked = None
             if level != self.plant.supply.level:
                 self.plant.supply.request(level)
-        elif self._raise_asked == level:
+        elif asked is not None and asked[0] == level and _is_older(asked[1], index):
             self._raise_asked = None
             self.plant.supply.request(level)
         else:
-            self._raise_asked = level
+            self._raise_asked = (level, index)
         return False
 
     def _dropped(self, exc: FrameError) -> bool:
@@ -222,7 +232,8 @@ class BenchIO:
     def frames_accounted(self) -> int:
         """The sum that must equal frames_in (every frame in exactly one counter)."""
         s = self.stats
-        return (s.ignored + s.lost + s.power_commands + s.frame_errors + s.stale_commands + s.late_commands
+        return (s.ignored + s.lost + s.power_commands + s.stale_power_commands + s.frame_errors
+                + s.stale_commands + s.late_commands
                 + s.disabled_commands + s.enabled_commands + s.sync_frames + s.enable_frames)
 
     def advance(self) -> None:
@@ -238,17 +249,25 @@ class BenchIO:
             self.u_v, self.enabled = 0.0, False
         self._power_silent = 0 if self._got_power else self._power_silent + 1
         self._got_power = False
-        if self._power_silent == POWER_TIMEOUT_PERIODS and self.plant.supply.level != "off":
-            self.stats.power_timeouts += 1
-            self.plant.supply.request("off")
-            print(f"plant: power unit watchdog: no HydraulicCommand for {self._power_silent} periods; "
-                  f"hydraulics off", file=self.log)
+        if self._power_silent == POWER_TIMEOUT_PERIODS:
+            self._power_index = self._raise_asked = None  # the next command starts afresh (a restarted controller)
+            if self.plant.supply.level != "off":
+                self.stats.power_timeouts += 1
+                self.plant.supply.request("off")
+                print(f"plant: power unit watchdog: no HydraulicCommand for {self._power_silent} periods; "
+                      f"hydraulics off", file=self.log)
         self.applied = (self.u_v, self.enabled)
         u = self.u_v if self.faults is None else self.faults.before_step(self.k, self.plant, self.u_v)
         self.plant.step(u)
         self.k += 1
         self.stats.samples = self.k
         self.stats.power_level = self.plant.supply.level
+
+
+def _is_older(index: int, than: int) -> bool:
+    """Sample index ``index`` comes before ``than`` (both modulo SAMPLE_INDEX_MODULO, less than
+    half the range apart)."""
+    return 0 < (than - index) % SAMPLE_INDEX_MODULO < SAMPLE_INDEX_MODULO // 2
 
 
 class _PlantNode:

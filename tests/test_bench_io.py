@@ -45,8 +45,8 @@ def command(u_v: float, index: int, enable: bool = True) -> can.Message:
     return CONTROLLER.encode(ValveCommand(u_v=u_v, enable=enable, sample_index=index % 65536))
 
 
-def power(level: str) -> can.Message:
-    return CONTROLLER.encode(HydraulicCommand(level=level))
+def power(level: str, index: int) -> can.Message:
+    return CONTROLLER.encode(HydraulicCommand(level=level, sample_index=index % 65536))
 
 
 def q(u_v: float) -> float:
@@ -141,7 +141,7 @@ def test_the_power_unit_lowers_on_one_hydraulic_command_and_raises_on_two_in_a_r
     for level, frames in (("low", 2), ("high", 2), ("off", 1), ("high", 2)):
         for i in range(frames):
             before = b.plant.supply.level
-            period(b, power(level))
+            period(b, power(level, b.k))
             assert b.plant.supply.level == (level if i == frames - 1 else before)
     assert b.stats.power_commands == 7 and accounted(b)
 
@@ -151,15 +151,53 @@ def test_a_lone_frame_asking_for_more_power_is_not_taken():
     own 'off' frames never pressurises the rig."""
     b = bench_io(power="off")
     for _ in range(5):
-        period(b, power("high"), power("off"))
+        period(b, power("high", b.k), power("off", b.k))
         assert b.plant.supply.level == "off"
-    period(b, power("low"), power("high"))  # two frames, but not asking for the same level
+    period(b, power("low", b.k), power("high", b.k))  # two frames, but not asking for the same level
     assert b.plant.supply.level == "off"
+
+
+def test_a_hydraulic_command_older_than_the_last_taken_is_ignored():
+    """A replayed frame (an older sample index, its counter in the window) changes nothing, in
+    either direction, and does not feed the power unit's watchdog."""
+    b = bench_io(power="off")
+    period(b, power("high", 1000))
+    period(b, power("high", 1001))
+    assert b.plant.supply.level == "high"
+    period(b, power("off", 999), power("off", 1000 - 30000))  # replays: older (modulo 65536)
+    assert b.plant.supply.level == "high" and b.stats.stale_power_commands == 2
+    period(b, power("low", 1001))  # the same sample's index again: taken (a lower level at once)
+    assert b.plant.supply.level == "low"
+    for k in range(1, POWER_TIMEOUT_PERIODS + 1):
+        period(b, power("low", 900 + k % 100))  # only replays: the watchdog is not fed
+    assert b.plant.supply.level == "off" and b.stats.power_timeouts == 1 and accounted(b)
+
+
+def test_a_raise_needs_its_confirmation_from_a_newer_sample():
+    b = bench_io(power="off")
+    period(b, power("high", 70), power("high", 70))  # the change replayed: the same index
+    assert b.plant.supply.level == "off"
+    period(b, power("high", 71))
+    assert b.plant.supply.level == "high"
+
+
+def test_after_its_watchdog_the_power_unit_takes_a_restarted_controllers_count():
+    b = bench_io(power="off")
+    period(b, power("low", 30000))
+    period(b, power("low", 30001))
+    period(b, power("low", 2), power("low", 3))  # a restarted controller counts from 0: older
+    assert b.plant.supply.level == "low" and b.stats.stale_power_commands == 2
+    for _ in range(POWER_TIMEOUT_PERIODS):
+        period(b)
+    assert b.plant.supply.level == "off"
+    period(b, power("low", 4))
+    period(b, power("low", 5))
+    assert b.plant.supply.level == "low" and b.stats.stale_power_commands == 2 and accounted(b)
 
 
 def _silent_power_periods_until_off() -> int:
     b = bench_io(power="off")
-    period(b, power("low"), power("low"))  # a raise: the change and its confirmation
+    period(b, power("low", b.k), power("low", b.k + 1))  # a raise: the change and its confirmation
     for n in range(1, POWER_TIMEOUT_PERIODS + 10):
         period(b)
         if b.plant.supply.level != "low":
@@ -190,7 +228,7 @@ def _frame(b: BenchIO, kind: str, x: int, data: bytes) -> can.Message:
     if kind == "disable":
         return command(0.3, x, enable=False)
     if kind == "power":
-        return power(("off", "low", "high")[x % 3])
+        return power(("off", "low", "high")[x % 3], k - x % 2)
     if kind == "sensor":  # the hub's frames, seen again on the bus
         return CONTROLLER.encode_sensors(transducer_sample(k, b.plant.sample()), saturate=True)[x % 3]
     if kind == "garbage":

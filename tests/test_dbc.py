@@ -89,7 +89,7 @@ FRAME_VALUES = st.one_of(
               active_detectors=st.integers(0, 2**32 - 1), invalid_sensors=st.integers(0, 255)),
     st.builds(LoopTiming, median_us=st.integers(0, 4095), p99_us=st.integers(0, 4095), max_us=st.integers(0, 4095),
               deadline_misses=st.integers(0, 65535)),
-    st.builds(HydraulicCommand, level=POWER),
+    st.builds(HydraulicCommand, level=POWER, sample_index=st.integers(0, 65535)),
     st.builds(BenchReference, amplitude=si("amplitude"), frequency=si("frequency"),
               offset=si("offset")),
 )
@@ -340,15 +340,15 @@ def test_bus_load_at_the_nominal_loop_rate_is_at_most_60_percent():
     load = bus_load()
     assert load.loop_rate_hz == 1000.0 and load.bitrate == 1_000_000
     # four loop frames (6 + 3 x 8 bytes) at 1 kHz, two status frames at 100 Hz, the power
-    # command (2 bytes), the loop timing and two bench frames at 10 Hz
-    assert load.total_percent == pytest.approx(4 * 13.5 - 2.0 + 2 * 1.35 + 0.075 + 3 * 0.135)
+    # command (4 bytes), the loop timing and two bench frames at 10 Hz
+    assert load.total_percent == pytest.approx(4 * 13.5 - 2.0 + 2 * 1.35 + 0.095 + 3 * 0.135)
     assert load.total_percent <= 60.0
 
 
 def test_busload_cli_prints_a_table_and_json(capsys):
     assert hil_main.main(["busload"]) == 0
     table = capsys.readouterr().out
-    assert "SensorForce" in table and "55.18 %" in table
+    assert "SensorForce" in table and "55.20 %" in table
     assert hil_main.main(["busload", "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["within_limit"] is True

@@ -424,8 +424,8 @@ def test_hydraulic_command_not_before_the_first_valid_sample_then_on_change_and_
     assert of(ControllerStatus, early)[-1].state == "init"
     assert link.fw.state == S.INIT and of(HydraulicCommand, early) == []
     sent = {k: of(HydraulicCommand, link.sample(k)) for k in range(1, 250)}
-    with_command = {k: [c.level for c in v] for k, v in sent.items() if v}
-    assert with_command == {1: ["high"], 2: ["high"], 99: ["high"], 199: ["high"]}  # a change twice
+    with_command = {k: [(c.level, c.sample_index) for c in v] for k, v in sent.items() if v}
+    assert with_command == {k: [("high", k)] for k in (1, 2, 99, 199)}  # a change twice; its sample's index
     link.command = BenchCommand(enable=True, law="pi", hydraulic_request="off")
     link.bench_pc(250 * DT)
     assert [c.level for c in of(HydraulicCommand, link.sample(250))] == ["off"]

@@ -31,7 +31,7 @@ SAMPLE = TransducerSample(sample_index=1234, p_a=120e5, p_b=90e5, p_s=250e5, p_t
 
 VALUES = (
     ValveCommand(u_v=-0.3, enable=True, sample_index=1234),
-    HydraulicCommand(level="high"),
+    HydraulicCommand(level="high", sample_index=4321),
     ControllerStatus(state="active", law="ff", switch="spool", feedback="pressure", saturated=False,
                      branch=1, fault_code=0, error=-12.5, f_ref=30e3),
     SupervisorStatus(hydraulic_state="high"),
