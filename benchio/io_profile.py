@@ -42,12 +42,10 @@ from pathlib import Path
 import cantools
 
 from benchio.toml_schema import Key, check, flatten, read_toml
+from dbc.frames import READINGS, SI_UNITS  # the readings a profile maps, and the unit each converts to
 
-READINGS = ("p_a", "p_b", "p_s", "p_t", "x_p", "v_p", "x_v", "f_cell")
 OPTIONAL_READINGS = ("v_p", "x_v")
 SAMPLE_MODES = ("index", "frame", "sync")
-_DIMENSION = {"p_a": "pascal", "p_b": "pascal", "p_s": "pascal", "p_t": "pascal", "x_p": "meter",
-              "v_p": "meter / second", "x_v": "dimensionless", "f_cell": "newton"}
 DEFAULT_VELOCITY_FILTER_HZ = 150.0
 DEFAULT_TIMEOUT_CYCLES = 3
 
@@ -208,7 +206,7 @@ def load_profile(path: Path | str) -> IOProfile:
     inputs = {}
     for name in READINGS:
         if name in inputs_table:
-            inputs[name] = _ref(path, db, f"inputs.{name}", inputs_table[name], _DIMENSION[name])
+            inputs[name] = _ref(path, db, f"inputs.{name}", inputs_table[name], SI_UNITS[name])
         elif name not in OPTIONAL_READINGS:
             raise ProfileError(path, f"inputs.{name}", "missing (only v_p and x_v may be derived)")
     status = {name: _ref(path, db, f"status.{name}", text, None) for name, text in data.get("status", {}).items()}

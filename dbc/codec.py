@@ -39,6 +39,8 @@ from dbc.errors import (
     UnknownFrameError,
 )
 from dbc.frames import (
+    READINGS,
+    SENSOR_FRAME_TYPES,
     BenchCommand,
     BenchReference,
     ControllerStatus,
@@ -50,6 +52,7 @@ from dbc.frames import (
     SupervisorStatus,
     TransducerSample,
     ValveCommand,
+    transducer_sample_of,
 )
 from dbc.units import Unit, unit_of
 from dbc.vocabulary import check_value_tables
@@ -140,12 +143,12 @@ LAYOUTS = {
     )),
 }
 
-# TransducerSample field -> the sensor frame type that carries it.
-SENSOR_FIELDS = {
-    "p_a": SensorHydraulic, "p_b": SensorHydraulic, "p_s": SensorHydraulic,
-    "x_p": SensorMotion, "v_p": SensorMotion, "x_v": SensorMotion,
-    "f_cell": SensorForce, "p_t": SensorForce,
-}
+# Each reading (dbc.frames.READINGS) -> the sensor frame type that carries it, from LAYOUTS.
+SENSOR_FIELDS = {name: frame_type for frame_type in SENSOR_FRAME_TYPES
+                 for name, _, kind in LAYOUTS[frame_type][1] if kind != INDEX}
+if sorted(SENSOR_FIELDS) != sorted(READINGS):  # a reading no sensor frame carries, or one too many
+    raise ImportError(f"dbc.codec: the sensor frames carry {sorted(SENSOR_FIELDS)}, the readings are "
+                      f"{sorted(READINGS)} (dbc.frames.SensorSample)")
 
 
 class _Field:
@@ -616,8 +619,7 @@ def _field_values(frame: _Frame, signals: dict) -> dict:
 def _transducer_sample(sample) -> TransducerSample:
     if isinstance(sample, TransducerSample):
         return sample
-    return TransducerSample(sample_index=getattr(sample, "sample_index", 0),
-                            **{name: getattr(sample, name) for name in SENSOR_FIELDS})
+    return transducer_sample_of(sample, getattr(sample, "sample_index", 0))
 
 
 def _sensor_frames(sample: TransducerSample) -> tuple[SensorHydraulic, SensorMotion, SensorForce]:

@@ -6,7 +6,8 @@ f_cell is the force between rod and specimen. Sample indices are taken modulo 2*
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
+from operator import attrgetter
 
 SAMPLE_INDEX_MODULO = 1 << 16  # SensorForce.SampleIndex / ValveCommand.SampleIndexEcho
 SAMPLE_INDEX_LOW_MODULO = 1 << 8  # SampleIndexLow of SensorHydraulic and SensorMotion
@@ -21,19 +22,59 @@ class ValveCommand:
     sample_index: int = 0  # index of the sensor sample this command answers (mod 2**16)
 
 
+def _si(unit: str):
+    """A reading's field; ``unit``: its SI unit as the units library (pint) spells it."""
+    return field(metadata={"si_unit": unit})
+
+
+@dataclass(frozen=True, slots=True)
+class SensorSample:
+    """One sample of every reading of the bench's transducers, SI (seed table 2.1 plus the spool
+    position): the control step's input.
+
+    The one list of the readings. A new sensor is a field here (and its signal in the DBC and a
+    row of the codec's LAYOUTS); the bus record (:class:`TransducerSample`), the converters
+    (:func:`sensor_sample_of`, :func:`transducer_sample_of`), the codec's sensor frames, the
+    detectors' invalid-reading bits and the I/O profiles' inputs follow from it."""
+
+    p_a: float = _si("pascal")  # piston-side pressure [Pa]
+    p_b: float = _si("pascal")  # rod-side pressure [Pa]
+    p_s: float = _si("pascal")  # supply pressure [Pa]
+    p_t: float = _si("pascal")  # tank pressure [Pa]
+    x_p: float = _si("meter")  # piston position [m], + to the left
+    v_p: float = _si("meter / second")  # piston velocity [m/s]
+    x_v: float = _si("dimensionless")  # spool position, normalised [-]
+    f_cell: float = _si("newton")  # load cell force [N]
+
+
+READINGS = tuple(f.name for f in fields(SensorSample))  # the readings, in SensorSample's order
+SI_UNITS = {f.name: f.metadata["si_unit"] for f in fields(SensorSample)}  # reading -> its SI unit (pint)
+
+
 @dataclass(frozen=True, kw_only=True, slots=True)
-class TransducerSample:
-    """One sample of every transducer, as the three sensor frames carry it."""
+class TransducerSample(SensorSample):
+    """A :class:`SensorSample` as the three sensor frames carry it: with the sample's index."""
 
     sample_index: int  # k (mod 2**16 on the bus)
-    p_a: float  # Pa
-    p_b: float  # Pa
-    p_s: float  # Pa
-    p_t: float  # Pa
-    x_p: float  # m
-    v_p: float  # m/s
-    x_v: float  # normalised spool position [-]
-    f_cell: float  # N
+
+
+_readings = attrgetter(*READINGS)
+
+
+def readings_of(source) -> tuple[float, ...]:
+    """The readings (READINGS order) of anything that has them: a sample, the plant's output."""
+    return _readings(source)
+
+
+def sensor_sample_of(source) -> SensorSample:
+    """The control step's input from anything that has the readings (a TransducerSample, the
+    plant's PlantSample)."""
+    return SensorSample(*_readings(source))
+
+
+def transducer_sample_of(source, sample_index: int) -> TransducerSample:
+    """The readings of ``source`` as sample ``sample_index`` of the transducers."""
+    return TransducerSample(*_readings(source), sample_index=sample_index)
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)

@@ -20,8 +20,12 @@ path, which builds no frame objects).
 
 from __future__ import annotations
 
+from dataclasses import fields
+from operator import attrgetter, itemgetter
+
 from dbc.errors import SampleMismatchError
 from dbc.frames import (
+    READINGS,
     SAMPLE_INDEX_LOW_MODULO,
     SensorForce,
     SensorHydraulic,
@@ -42,13 +46,15 @@ def index_low(frame) -> int:
     return frame.sample_index_low % SAMPLE_INDEX_LOW_MODULO
 
 
+_FIELDS = {t: tuple(f.name for f in fields(t)) for t in KIND_OF}  # each frame's fields, its sample index first
+_VALUES = {t: attrgetter(*names) for t, names in _FIELDS.items()}
+# The readings of the three frames (hydraulic, motion, force; sample indices left out) in READINGS order.
+_IN_READINGS_ORDER = itemgetter(*(sum((_FIELDS[t][1:] for t in KIND_OF), ()).index(r) for r in READINGS))
+
+
 def _values(frame) -> tuple:
     """A sensor frame's field values in its dataclass order (sample index first)."""
-    if isinstance(frame, SensorHydraulic):
-        return frame.sample_index_low, frame.p_a, frame.p_b, frame.p_s
-    if isinstance(frame, SensorMotion):
-        return frame.sample_index_low, frame.x_p, frame.v_p, frame.x_v
-    return frame.sample_index, frame.f_cell, frame.p_t
+    return _VALUES.get(type(frame), _VALUES[SensorForce])(frame)
 
 
 class SampleAssembler:
@@ -81,14 +87,11 @@ class SampleAssembler:
         values = self.add_values(KIND_OF.get(type(frame), FORCE), index_low(frame), _values(frame))
         if values is None:
             return None
-        k, p_a, p_b, p_s, p_t, x_p, v_p, x_v, f_cell = values
-        return TransducerSample(sample_index=k, p_a=p_a, p_b=p_b, p_s=p_s, p_t=p_t, x_p=x_p, v_p=v_p,
-                                x_v=x_v, f_cell=f_cell)
+        return TransducerSample(*values[1:], sample_index=values[0])
 
     def add_values(self, kind: int, low: int, values: tuple) -> tuple | None:
         """:meth:`add` of a frame given as its kind, its index mod 256 and its field values: the
-        complete sample as (k, p_a, p_b, p_s, p_t, x_p, v_p, x_v, f_cell) (TransducerSample's
-        order), or None while it is incomplete; SampleMismatchError as :meth:`add`."""
+        complete sample as (k, then the readings in dbc.frames.READINGS order), or None while it is incomplete; SampleMismatchError as :meth:`add`."""
         if self._low is not None and low != self._low:
             interrupted = self._low
             self.clear()
@@ -117,8 +120,7 @@ class SampleAssembler:
             missing = [name for name, part in (("SensorHydraulic", hydraulic), ("SensorMotion", motion))
                        if part is None]
             raise SampleMismatchError("SensorForce", f"sample {k}: no {' and '.join(missing)}")
-        return (k, hydraulic[1], hydraulic[2], hydraulic[3], values[2], motion[1], motion[2], motion[3],
-                values[1])
+        return (k, *_IN_READINGS_ORDER(hydraulic[1:] + motion[1:] + values[1:]))
 
     def _start(self, kind: int, low: int, values: tuple) -> None:
         self._low = low

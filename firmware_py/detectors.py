@@ -23,14 +23,15 @@ from collections import deque
 from dataclasses import dataclass
 from operator import attrgetter, gt, lt
 
+from dbc.frames import READINGS
 from dbc.vocabulary import FIRST_DETECTOR, FaultCode, PowerLevel, TripAction
 from firmware_py.controller_config import ControllerConfig
 from firmware_py.force_loop import SensorSample
 from firmware_py.safety_config import Limit
 
 # Bits of Inputs.invalid (and SupervisorStatus.InvalidSensors), one per reading.
-SENSOR_BITS = {"p_a": 0, "p_b": 1, "p_s": 2, "p_t": 3, "x_p": 4, "v_p": 5, "x_v": 6, "f_cell": 7}
-SENSOR_NAMES = tuple(SENSOR_BITS)
+SENSOR_BITS = {name: bit for bit, name in enumerate(READINGS)}  # 0 p_a, 1 p_b, ... 7 f_cell
+SENSOR_NAMES = READINGS
 
 
 def bit(code: FaultCode) -> int:

@@ -42,7 +42,6 @@ from dbc import (
     SampleAssembler,
     SampleMismatchError,
     SignalRangeError,
-    TransducerSample,
     ValveCommand,
 )
 from dbc.frames import (
@@ -85,12 +84,6 @@ def _bucket_of(exc: FrameError) -> str:
 
 _sensor_sample = record_maker(SensorSample)  # SensorSample(*readings), built 2-3x faster
 _valve_command = record_maker(ValveCommand)  # ValveCommand(u_v, enable, sample_index)
-
-
-def sensors_of(sample: TransducerSample) -> SensorSample:
-    """The control step's input from the three sensor frames' sample (both SI)."""
-    return SensorSample(p_a=sample.p_a, p_b=sample.p_b, p_s=sample.p_s, p_t=sample.p_t, x_p=sample.x_p,
-                        v_p=sample.v_p, x_v=sample.x_v, f_cell=sample.f_cell)
 
 
 def _clip(x: float, limit: float) -> float:
@@ -291,8 +284,8 @@ class FirmwareFrames:
         return self._on_sample(sample, now)
 
     def _on_sample(self, sample: tuple, now: float) -> list[can.Message]:
-        """A complete sample (k, p_a, p_b, p_s, p_t, x_p, v_p, x_v, f_cell) -> its answer."""
-        k, p_a, p_b, p_s, p_t, x_p, v_p, x_v, f_cell = sample
+        """A complete sample (k, then the readings in dbc.frames.READINGS order) -> its answer."""
+        k = sample[0]
         index = self._unwrap(k)
         if self.last_index is not None and index == self.last_index:
             self.stats["repeats"] += 1
@@ -311,7 +304,7 @@ class FirmwareFrames:
         self._last_sample_time = now
         self._bad_e2e = self._bad_sequence = self._far_counted = 0
         self.samples += 1
-        command = self.sup.on_sample(_sensor_sample(p_a, p_b, p_s, p_t, x_p, v_p, x_v, f_cell), now)
+        command = self.sup.on_sample(_sensor_sample(*sample[1:]), now)
         self.last_command = _valve_command(command.u_v, command.enable, k)
         out = self._command_frames(self.last_command)
         if self.defer_follow_up:

@@ -14,6 +14,7 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
+from dbc.frames import SensorSample, readings_of  # the control step's input: the bench's one sensor record
 from dbc.vocabulary import FaultCode
 from firmware_py.controller_config import ControllerConfig
 
@@ -26,20 +27,6 @@ FAULT_OUT_OF_RANGE = int(FaultCode.SENSOR_RANGE)  # a finite value beyond its fu
 BRANCH_NONE = 0  # law "pi": no compensator
 BRANCH_SUPPLY = 1  # x_v >= 0: the drop p_S - p_A (S->A, B->T)
 BRANCH_TANK = -1  # x_v < 0: the drop p_A - p_T (A->T, S->B)
-
-
-@dataclass(frozen=True, slots=True)
-class SensorSample:
-    """One sample of the bench's sensors, SI (seed table 2.1 plus the spool position)."""
-
-    p_a: float  # piston-side pressure [Pa]
-    p_b: float  # rod-side pressure [Pa]
-    p_s: float  # supply pressure [Pa]
-    p_t: float  # tank pressure [Pa]
-    x_p: float  # piston position [m], + to the left
-    v_p: float  # piston velocity [m/s]
-    x_v: float  # spool position, normalised [-]
-    f_cell: float  # load cell force [N]
 
 
 @dataclass(frozen=True, slots=True)
@@ -96,6 +83,6 @@ def input_fault(scales: tuple[float, ...], s: SensorSample, f_ref: float, f_ref_
             and abs(s.x_p) <= x and abs(s.v_p) <= v and abs(s.x_v) <= spool
             and abs(s.f_cell) <= f and abs(f_ref) <= f and abs(f_ref_rate) <= rate):
         return FAULT_NONE  # NaN fails every comparison, so it cannot pass here
-    values = (s.p_a, s.p_b, s.p_s, s.p_t, s.x_p, s.v_p, s.x_v, s.f_cell, f_ref, f_ref_rate)
+    values = (*readings_of(s), f_ref, f_ref_rate)
     finite = all(math.isfinite(float(value)) for value in values)
     return FAULT_OUT_OF_RANGE if finite else FAULT_NOT_FINITE

@@ -18,7 +18,6 @@ from dbc.frames import SAMPLE_INDEX_MODULO, SensorForce, SensorHydraulic, Sensor
 from hil.busload import bus_load, frame_bits_worst_case
 from firmware_py.controller_config import ControllerConfig
 from firmware_py.force_loop import feedback_force
-from firmware_py.frame_io import sensors_of
 from hil.closed_loop import Trace
 from hil.scenarios import Scenario
 
@@ -131,7 +130,7 @@ def trace_of(record: BusRecord, scenario: Scenario, *, config: ControllerConfig,
     p_b = np.array([x.p_b for x in s])
     f_l = p_a * area_a - p_b * area_b
     f_cell = np.array([x.f_cell for x in s])
-    f_fb = np.array([feedback_force(sensors_of(x), config) for x in s])
+    f_fb = np.array([feedback_force(x, config) for x in s])
     ref = reference.start_from(float(f_fb[0])) if ks else reference
     refs = [ref.value(k - k0) for k in ks]
     f_ref = np.array([r[0] for r in refs])

@@ -19,6 +19,7 @@ from typing import Callable
 
 import numpy as np
 
+from dbc.frames import sensor_sample_of
 from firmware_py.controller_config import ControllerConfig, load_controller_config
 from firmware_py.force_loop import SensorSample, feedback_force
 from firmware_py.laws import make_controller
@@ -90,12 +91,6 @@ def controller_config_for(scenario: Scenario, *, law: str | None = None, config:
     supply = scenario.supply_pa if supply_pa is None else float(supply_pa)
     return base.with_changes(law=scenario.law if law is None else law, p_s=supply,
                              **dict(scenario.controller_changes))
-
-
-def sensor_sample_of(sample: PlantSample) -> SensorSample:
-    """What the bench's sensors give the controller (table 2.1 plus x_v), SI."""
-    return SensorSample(p_a=sample.p_a, p_b=sample.p_b, p_s=sample.p_s, p_t=sample.p_t, x_p=sample.x_p,
-                        v_p=sample.v_p, x_v=sample.x_v, f_cell=sample.f_cell)
 
 
 def _identity(value):

@@ -148,7 +148,7 @@ def run_in_process(config: ControllerConfig, bench: BenchParameters, *, command:
         before = rig.firmware.samples
         u_v = rig.step()
         s = sup._inputs.s
-        seen.append(tuple(getattr(s, n) for n in SENSOR_NAMES) if s is not None else (np.nan,) * 8)
+        seen.append(tuple(getattr(s, n) for n in SENSOR_NAMES) if s is not None else (np.nan,) * len(SENSOR_NAMES))
         last = rig.firmware.last_command
         extra.append((rig.firmware.samples > before, sup.invalid, sup.present, rig.bench.applied[1],
                       last.u_v if last.enable else 0.0))

@@ -37,7 +37,7 @@ import can
 from benchio import stats_file
 from benchio.realtime import sleep_until
 from dbc import BenchCodec, E2ECounterError, FrameError, TransducerSample, ValveCommand
-from dbc.frames import SAMPLE_INDEX_MODULO, HydraulicCommand
+from dbc.frames import SAMPLE_INDEX_MODULO, HydraulicCommand, transducer_sample_of
 from plant_sim.faults import FaultInjector
 from plant_sim.simulator import PlantSample, PlantSimulator
 
@@ -82,8 +82,7 @@ class PlantNodeStats:
 
 def transducer_sample(k: int, s) -> TransducerSample:
     """The plant's measurements as the sensor hub samples them (sample index mod 2**16)."""
-    return TransducerSample(sample_index=k % SAMPLE_INDEX_MODULO, p_a=s.p_a, p_b=s.p_b, p_s=s.p_s, p_t=s.p_t,
-                            x_p=s.x_p, v_p=s.v_p, x_v=s.x_v, f_cell=s.f_cell)
+    return transducer_sample_of(s, k % SAMPLE_INDEX_MODULO)
 
 
 class BenchIO:

@@ -71,15 +71,17 @@ import can
 
 from dbc.codec import SENSOR_FIELDS
 from dbc.database import load_database
+from dbc.frames import SI_UNITS
 from benchio.bench_file import BAR, L_PER_MIN, MM
 
 if TYPE_CHECKING:
     from plant_sim.simulator import PlantSimulator
 
-SENSORS = {  # reading -> (unit in parameter names, SI per unit)
-    "p_a": ("bar", BAR), "p_b": ("bar", BAR), "p_s": ("bar", BAR), "p_t": ("bar", BAR),
-    "x_p": ("mm", MM), "v_p": ("mm_s", MM), "x_v": ("percent", 0.01), "f_cell": ("kn", 1e3),
+_EDGE_UNITS = {  # a reading's SI unit -> (the unit in parameter names, SI per unit)
+    "pascal": ("bar", BAR), "meter": ("mm", MM), "meter / second": ("mm_s", MM),
+    "dimensionless": ("percent", 0.01), "newton": ("kn", 1e3),
 }
+SENSORS = {name: _EDGE_UNITS[unit] for name, unit in SI_UNITS.items()}  # reading -> its parameters' unit
 _SENSOR_DEFAULTS = {  # unit -> default (offset, drift rate per s, noise sigma), in that unit
     "bar": (10.0, 10.0, 1.0), "mm": (5.0, 5.0, 0.05), "mm_s": (10.0, 10.0, 5.0),
     "percent": (5.0, 2.0, 0.5), "kn": (5.0, 5.0, 0.2),

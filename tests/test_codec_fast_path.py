@@ -243,7 +243,7 @@ def test_record_maker_builds_what_the_class_builds():
         with pytest.raises(dataclasses.FrozenInstanceError):
             made.__setattr__(names[0], 1.0)
     with pytest.raises(TypeError):
-        record_maker(TransducerSample.__mro__[1])  # object: not a frozen dataclass
+        record_maker(object)  # not a frozen dataclass
 
 
 # -- the firmware's frame handler: the hot path against the path through the frame objects -------

@@ -1,6 +1,8 @@
 """AUTOSAR E2E profile 1 in the codec: corrupted, repeated, lost, stale, masqueraded and
 mis-sized frames are refused with the FrameError that names frame and check."""
 
+import dataclasses
+
 import can
 import pytest
 from e2e.crc import calculate_crc8
@@ -164,8 +166,7 @@ def test_a_well_protected_value_outside_the_dbc_range_is_refused():
     """A sender whose DBC allows 655 bar: its frames pass E2E but fail our range check."""
     loose = load_database()
     loose.get_message_by_name("SensorHydraulic").get_signal_by_name("PressureA").maximum = 655.0
-    sample = TransducerSample(**{**{f: getattr(SAMPLE, f) for f in SAMPLE.__slots__},
-                                 "p_a": 500e5})
+    sample = dataclasses.replace(SAMPLE, p_a=500e5)
     msg = BenchCodec(database=loose).encode_sensors(sample)[0]
     with pytest.raises(SignalRangeError, match="PressureA"):
         BenchCodec().decode(msg)
