@@ -262,7 +262,14 @@ class CellPlausibility(Detector):
 
 
 class FrozenSensor(Detector):
-    """A reading identical over N samples while the valve is open and the piston moves."""
+    """A reading identical over N samples while the valve is open and the piston moves.
+
+    Except the readings the force loop regulates (p_A and p_B with pressure feedback, F_cell with
+    the load cell) in a sample where the loop holds its force: the error within
+    ``settled_error`` and every regulated reading unchanged. A loop that holds a constant force
+    while the specimen creeps keeps them constant by its own action (within one DBC quantum),
+    which is not a stuck transducer; a stuck one shows as the loop's error, or as its partner
+    (the other chamber) changing."""
 
     WATCHED = ("p_a", "p_b", "x_p", "f_cell")
 
@@ -270,6 +277,9 @@ class FrozenSensor(Detector):
         spec = config.safety.frozen_sensor
         self.spec, self.code, self._action = spec, FaultCode.FROZEN_SENSOR, spec.action
         self._min_valve, self._min_velocity, self._samples = spec.min_valve, spec.min_velocity, spec.samples
+        self._settled_error = spec.settled_error
+        regulated = ("f_cell",) if config.feedback == "cell" else ("p_a", "p_b")
+        self._regulated = tuple(i for i, name in enumerate(self.WATCHED) if name in regulated)
         self._bit = bit(self.code)
         self._readings = attrgetter(*self.WATCHED)
         self._bits = tuple(1 << SENSOR_BITS[name] for name in self.WATCHED)
@@ -286,8 +296,11 @@ class FrozenSensor(Detector):
             moving = False
         tripped = None
         last, count = self._last, self._count
-        for i, value in enumerate(self._readings(x.s)):
-            if not moving or invalid & self._bits[i] or value != last[i]:
+        values = self._readings(x.s)
+        holding = (moving and x.force_control and x.tracking_error <= self._settled_error
+                   and all(values[i] == last[i] for i in self._regulated))
+        for i, value in enumerate(values):
+            if not moving or invalid & self._bits[i] or value != last[i] or (holding and i in self._regulated):
                 count[i] = 0
             else:
                 count[i] += 1

@@ -48,7 +48,8 @@ class Check:
 class FrozenSensorCheck:
     samples: int  # identical readings over this many samples ...
     min_valve: float  # ... while |u_v| > this [-] ...
-    min_velocity: float  # ... and |v_p| > this [m/s]
+    min_velocity: float  # ... and |v_p| > this [m/s]; the regulated readings not while the loop
+    settled_error: float  # holds its force: |F_ref - F| <= this [N] and all of them unchanged
     action: TripAction
 
 
@@ -191,6 +192,7 @@ KEYS: tuple[Key, ...] = (
     _samples("safety.frozen_sensor.samples", 100),
     Key("safety.frozen_sensor.min_valve", low=0.0, high=1.0, default=0.02),
     Key("safety.frozen_sensor.min_velocity_m_s", low=0.0, high=10.0, default=0.01),
+    Key("safety.frozen_sensor.settled_error_kn", low=0.0, high=1e3, scale=KN, default=0.2),
     _action("safety.frozen_sensor.action", "interlock"),
     _samples("safety.motion_consistency.window_samples", 20),
     *_check_keys("motion_consistency", "mm", MM, 1.0, 2, "interlock", hi=1e3 * MM),
@@ -263,6 +265,7 @@ def safety_from_flat(flat: dict, fail) -> SafetyConfig:
         frozen_sensor=FrozenSensorCheck(samples=v["safety.frozen_sensor.samples"],
                                         min_valve=v["safety.frozen_sensor.min_valve"],
                                         min_velocity=v["safety.frozen_sensor.min_velocity_m_s"],
+                                        settled_error=v["safety.frozen_sensor.settled_error_kn"],
                                         action=_ACTION[v["safety.frozen_sensor.action"]]),
         motion_consistency=MotionCheck(window=v["safety.motion_consistency.window_samples"],
                                        tolerance=v["safety.motion_consistency.tolerance_mm"],

@@ -244,3 +244,15 @@ def test_fixed_point_runs_the_same_scenario_close_to_the_float_law():
     # FIXED_POINT.md: the same to the mN (measured 1.7e-5 N; this test allowed 20 %, 395 N)
     at_most("hil_sim.comp1-sine.250bar.fixed_minus_float_mean_abs_error_n",
             abs(metrics["mean_abs_error_n"] - _mean_error("comp1-sine")))
+
+
+@pytest.mark.parametrize("name", [n for n in SCENARIOS if n.endswith(("-steps", "-hold"))])
+def test_every_step_and_hold_scenario_runs_through_the_firmware_without_a_trip(name):
+    """The supervisor's detectors stay quiet on the seed's own tests (ff-steps latched
+    frozen_sensor at 2.675 s once: the loop held 40 kN while the specimen crept)."""
+    from dbc.vocabulary import BenchState, FaultCode
+    from hil.in_process import run_scenario
+
+    run = run_scenario(get_scenario(name))
+    assert run.first_out == FaultCode.NONE and run.trips == [], run.trips
+    assert BenchState(int(run.states[-1])) == BenchState.ACTIVE

@@ -527,6 +527,32 @@ def test_a_frozen_load_cell_trips_after_its_samples_unchanged_while_the_piston_m
     assert "f_cell" in rig.sup.trips[0].detail
 
 
+def _holding_while_moving(rig: Rig, samples: int, *, p_b_wobble: float = 0.0) -> None:
+    """The PI's integrator holds the valve open (a 1 kN error first), then the loop holds its
+    5 kN exactly while the piston creeps at 20 mm/s: p_A, p_B constant (p_B wobbling if asked),
+    the load cell changing (the specimen's damping)."""
+    rig.step(lambda r: r.moving(0.02, force=4e3), 50)
+    for _ in range(samples):
+        s = rig.moving(0.02, force=5e3, residual=float(rig.k % 7))
+        rig.step(replace(s, p_b=s.p_b + p_b_wobble * (rig.k % 2)))
+
+
+def test_pressures_the_loop_holds_constant_while_the_specimen_creeps_are_not_frozen():
+    """ff-steps' 40 kN step: the loop holds the force to within a quantum while the piston still
+    moves; the chamber pressures are then constant by the loop's own action."""
+    rig = closed(first=lambda r: r.moving(0.02, force=5e3))
+    _holding_while_moving(rig, 3 * SC.frozen_sensor.samples)
+    assert abs(rig.commands[-1].u_v) > SC.frozen_sensor.min_valve
+    assert rig.sup.first_out == FaultCode.NONE and rig.state == S.HOLD
+
+
+def test_a_chamber_pressure_stuck_while_its_partner_changes_is_frozen():
+    rig = closed(first=lambda r: r.moving(0.02, force=5e3))
+    _holding_while_moving(rig, SC.frozen_sensor.samples + 1, p_b_wobble=1.0)
+    assert_interlocked(rig, FaultCode.FROZEN_SENSOR)
+    assert "p_a" in rig.sup.trips[0].detail
+
+
 def test_readings_identical_at_rest_are_not_frozen():
     rig = closed(first=reading(5e3))
     rig.step(reading(5e3), 3 * SC.frozen_sensor.samples)
