@@ -46,6 +46,7 @@ from dbc.frames import (
     ControllerStatus,
     HydraulicCommand,
     LoopTiming,
+    ProgramStatus,
     SensorForce,
     SensorHydraulic,
     SensorMotion,
@@ -117,6 +118,12 @@ LAYOUTS = {
         ("active_detectors", "ActiveDetectors", INT),
         ("invalid_sensors", "InvalidSensors", INT),
     )),
+    ProgramStatus: ("ProgramStatus", (
+        ("state", "ProgramState", CHOICE),
+        ("program_id", "ProgramId", INT),
+        ("cycles", "ProgramCycles", INT),
+        ("time_left_s", "ProgramTimeLeft", INT),
+    )),
     LoopTiming: ("LoopTiming", (
         ("median_us", "ProcessingMedian", INT),
         ("p99_us", "ProcessingP99", INT),
@@ -135,6 +142,7 @@ LAYOUTS = {
         ("scenario_id", "ScenarioId", INT),
         ("cycles", "ReferenceCycles", SI),
         ("ramp_time", "ReferenceRampTime", SI),
+        ("stop_program", "ProgramStop", BOOL),
     )),
     BenchReference: ("BenchReference", (
         ("amplitude", "ReferenceAmplitude", SI),

@@ -153,6 +153,19 @@ class HydraulicCommand:
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
+class ProgramStatus:
+    """Controller -> bench PC, every 100 ms: the reference it plays (firmware_py/program_runner.py)."""
+
+    state: str  # dbc.vocabulary.ProgramState, by name: "idle" | "running" | "paused" | ... | "done"
+    program_id: int = 0  # the program file's id, 0 for a reference the bench PC shaped
+    cycles: int = 0  # completed cycles (not the tapers'), saturated at 2**24 - 1
+    time_left_s: int = 0  # s at full amplitude; TIME_LEFT_ENDLESS when endless or longer
+
+
+TIME_LEFT_ENDLESS = 65535  # ProgramStatus.time_left_s of an endless program (or one this long)
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
 class BenchCommand:
     """Bench PC -> controller, every 100 ms (its heartbeat). Reference shape in BenchReference."""
 
@@ -167,6 +180,7 @@ class BenchCommand:
     scenario_id: int = 0  # preloaded scenario for reference_mode "scenario"
     cycles: float = 0.0  # periods of a sine; 0 = endless
     ramp_time: float = 0.0  # ramp-in of a sine, duration of a ramp [s]
+    stop_program: bool = False  # while ACTIVE: taper the reference to 0 N (and back in when cleared)
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -179,5 +193,5 @@ class BenchReference:
 
 
 FRAME_TYPES = (ValveCommand, SensorHydraulic, SensorMotion, SensorForce, HydraulicCommand,
-               ControllerStatus, SupervisorStatus, LoopTiming, BenchCommand, BenchReference)
+               ControllerStatus, SupervisorStatus, LoopTiming, ProgramStatus, BenchCommand, BenchReference)
 SENSOR_FRAME_TYPES = (SensorHydraulic, SensorMotion, SensorForce)

@@ -106,6 +106,18 @@ class TripAction(IntEnum):
     INTERLOCK = 3
 
 
+class ProgramState(IntEnum):
+    """The reference player's state (firmware_py/program_runner.py), in ProgramStatus."""
+
+    IDLE = 0  # nothing plays
+    RUNNING = 1
+    PAUSED = 2  # at a block end that holds, until resumed
+    TAPER_OUT = 3
+    STOPPED = 4  # tapered out, at 0 N, resumable
+    TAPER_IN = 5
+    DONE = 6  # the program's end (or a block end that stops): not resumable
+
+
 # DBC (message, signal) -> the enum its value table must equal.
 VALUE_TABLES = {
     ("ControllerStatus", "ControllerState"): BenchState,
@@ -116,6 +128,7 @@ VALUE_TABLES = {
     ("SupervisorStatus", "TripAction"): TripAction,
     ("HydraulicCommand", "PowerLevel"): PowerLevel,
     ("BenchCommand", "HydraulicRequest"): PowerLevel,
+    ("ProgramStatus", "ProgramState"): ProgramState,
 }
 
 

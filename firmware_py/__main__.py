@@ -60,7 +60,24 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--samples", type=int, help="answer the samples 0 .. SAMPLES-1, then stop as on SIGTERM "
                                                      "(a run of known length; default: until a signal)")
     parser.add_argument("--stats", help="write the run's figures (JSON) here at exit")
+    parser.add_argument("--programs", action="append", default=[], metavar="DIR",
+                        help="a directory of test programs (*.toml) the bench PC selects by id; repeatable; "
+                             "default: the checkout's programs/")
+    parser.add_argument("--program", action="append", default=[], metavar="FILE",
+                        help="a test program file to load as well (with --programs) or alone; repeatable")
     return parser
+
+
+def load_programs(args: argparse.Namespace, config):
+    """The test programs of ``--programs`` / ``--program`` (or the checkout's programs/), read and
+    checked before the loop starts; ProgramFileError names the file and key."""
+    from firmware_py.program import ProgramFileError, ProgramLibrary, default_library
+
+    paths = [*args.programs, *args.program]
+    for path in args.programs:
+        if not os.path.isdir(path):
+            raise ProgramFileError(path, None, "--programs: no such directory")
+    return ProgramLibrary.from_paths(paths, dt=config.dt) if paths else default_library()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -101,6 +118,14 @@ def main(argv: list[str] | None = None) -> int:
     except TypeError as exc:
         print(f"firmware: error: --change: {exc}", file=sys.stderr)
         return 2
+    from firmware_py.program import ProgramFileError
+
+    try:
+        programs = load_programs(args, config)
+    except ProgramFileError as exc:
+        print(f"firmware: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"firmware: test programs loaded: {', '.join(map(str, programs.ids)) or 'none'}", file=sys.stderr)
     from benchio.io_profile import load_profile_or_report
 
     profile, ok = load_profile_or_report(args.profile, "firmware: ")
@@ -119,7 +144,8 @@ def main(argv: list[str] | None = None) -> int:
     hot = args.hot_margin_us * 1e-6 if args.hot_margin_us > 0.0 else None
     service = ServiceNotifier()  # systemd Type=notify (deploy/); a no-op when run by hand
     node = FirmwareNode(bus, config, mode=args.mode, fixed_point=args.fixed_point, hot_margin_s=hot,
-                        stop_after=args.samples, profile=profile, watchdog=service.watchdog_feeder())
+                        stop_after=args.samples, profile=profile, watchdog=service.watchdog_feeder(),
+                        programs=programs)
     service.ready(f"{args.mode} on {args.bus}, law {config.law}" + (f", profile {profile.name}" if profile else ""))
     try:
         with no_gc_pauses():

@@ -48,8 +48,10 @@ from dbc.frames import (
     SAMPLE_INDEX_LOW_MODULO,
     SAMPLE_INDEX_MODULO,
     SENSOR_FRAME_TYPES,
+    TIME_LEFT_ENDLESS,
     HydraulicCommand,
     LoopTiming,
+    ProgramStatus,
     SupervisorStatus,
 )
 from dbc.sample_assembly import KIND_OF
@@ -59,13 +61,15 @@ from firmware_py.controller_config import ControllerConfig
 from firmware_py.detectors import mask
 from firmware_py.force_loop import SensorSample
 from firmware_py.loop_timing import LoopTimingHistogram
+from firmware_py.program import ProgramLibrary, default_library
 from firmware_py.records import record_maker
 from firmware_py.supervisor import Supervisor
 
 SENSOR_TIMEOUT_PERIODS = 3  # no valid sample for 3 periods -> fault
 MAX_AHEAD = 8  # a sensor frame may run this many samples ahead of the expected one (lost samples)
 STATUS_EVERY_SAMPLES = 10  # ControllerStatus + SupervisorStatus at 100 Hz with a 1 kHz loop
-SLOW_EVERY_SAMPLES = 100  # LoopTiming + HydraulicCommand at 10 Hz
+SLOW_EVERY_SAMPLES = 100  # LoopTiming, ProgramStatus and HydraulicCommand at 10 Hz
+PROGRAM_CYCLES_MAX = (1 << 24) - 1  # ProgramStatus.ProgramCycles saturates here
 FRAME_BUCKETS = ("accepted", "ignored", "crc_errors", "range_errors", "counter_errors", "unknown_frames",
                  "stale_frames", "conflicts")  # one per received frame
 IDLE_STATUS_S = 0.1  # at least this often, also without samples
@@ -98,13 +102,15 @@ class FirmwareFrames:
 
     def __init__(self, config: ControllerConfig, *, mode: str = "realtime", fixed_point: bool = False,
                  codec: BenchCodec | None = None, log=sys.stderr, now: float = 0.0,
-                 rails: dict[str, tuple[float, float]] | None = None, derived: int = 0):
+                 rails: dict[str, tuple[float, float]] | None = None, derived: int = 0,
+                 programs: ProgramLibrary | None = None):
         if mode not in ("realtime", "lockstep"):
             raise ValueError(f"mode must be 'realtime' or 'lockstep', got {mode!r}")
         self.codec = BenchCodec() if codec is None else codec
         self.mode, self.dt, self.log = mode, config.dt, log
         self.sup = Supervisor(config, self.codec.sensor_rails() if rails is None else rails,
-                              fixed_point=fixed_point, now=now, log=log, derived=derived)
+                              fixed_point=fixed_point, now=now, log=log, derived=derived,
+                              programs=default_library() if programs is None else programs)
         realtime = mode == "realtime"
         self.sensor_timeout_s = SENSOR_TIMEOUT_PERIODS * config.dt if realtime else LOCKSTEP_PEER_TIMEOUT_S
         self.bench_pc_timeout_s = BENCH_PC_TIMEOUT_S if realtime else LOCKSTEP_PEER_TIMEOUT_S
@@ -436,7 +442,17 @@ class FirmwareFrames:
         timing = LoopTiming(median_us=min(4095, round(t.quantile(0.5) * 1e6)),
                             p99_us=min(4095, round(t.quantile(0.99) * 1e6)),
                             max_us=min(4095, round(t.max_s * 1e6)), deadline_misses=min(65535, t.late))
-        return [self._encode(timing)] + ([self._power_command()] if self._commands_power() else [])
+        return ([self._encode(timing), self._encode(self._program_status())]
+                + ([self._power_command()] if self._commands_power() else []))
+
+    def _program_status(self) -> ProgramStatus:
+        runner = self.sup.runner
+        if runner is None:
+            return ProgramStatus(state="idle")
+        left = runner.time_left_s
+        return ProgramStatus(state=name_of(runner.state), program_id=self.sup.program_id,
+                             cycles=min(runner.cycles, PROGRAM_CYCLES_MAX),
+                             time_left_s=TIME_LEFT_ENDLESS if left is None else min(TIME_LEFT_ENDLESS, round(left)))
 
     def _encode(self, value) -> can.Message:
         try:

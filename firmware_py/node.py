@@ -61,19 +61,19 @@ class FirmwareNode:
     def __init__(self, bus: can.BusABC, config: ControllerConfig, *, mode: str = "realtime",
                  fixed_point: bool = False, codec: BenchCodec | None = None, log=sys.stderr, watchdog=None,
                  hot_margin_s: float | None = HOT_MARGIN_S, hot_after_s: float = HOT_AFTER_S,
-                 stop_after: int | None = None, profile=None):
+                 stop_after: int | None = None, profile=None, programs=None):
         self.bus = bus
         self.mode = mode
         self.log = log
         if profile is None or profile.closed_by == "index":
             self.frames = FirmwareFrames(config, mode=mode, fixed_point=fixed_point, codec=codec, log=log,
-                                         now=time.monotonic())
+                                         now=time.monotonic(), programs=programs)
             self._command_ids = {self.frames.codec.frame_id(ValveCommand)}
         else:
             from firmware_py.profile_frames import ProfileFrames
 
             self.frames = ProfileFrames(config, profile, mode=mode, fixed_point=fixed_point, log=log,
-                                        now=time.monotonic())
+                                        now=time.monotonic(), programs=programs)
             self._command_ids = {self.frames.rig.valve_id, self.frames.rig.enable_id}
         # Real time with a SYNC profile: the next SYNC's time.monotonic() (None: not the SYNC master)
         self._sync_due = (time.monotonic() + config.dt if mode == "realtime" and profile is not None

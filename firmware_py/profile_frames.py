@@ -60,13 +60,13 @@ class ProfileFrames(FirmwareFrames):
     """See the module docstring."""
 
     def __init__(self, config: ControllerConfig, profile: IOProfile, *, mode: str = "realtime",
-                 fixed_point: bool = False, log=sys.stderr, now: float = 0.0):
+                 fixed_point: bool = False, log=sys.stderr, now: float = 0.0, programs=None):
         if profile.closed_by == "index":
             raise ValueError("an index profile (the bench DBC's sample index) is FirmwareFrames'")
         self.rig = RigCodec(profile)
         derived = mask(*(n for n in ("v_p", "x_v") if n not in profile.inputs))
         super().__init__(config, mode=mode, fixed_point=fixed_point, log=log, now=now, rails=self.rig.rails(),
-                         derived=derived)
+                         derived=derived, programs=programs)
         self.profile = profile
         self._velocity = DerivedVelocity(config.dt, profile.velocity_filter_hz) if "v_p" not in profile.inputs else None
         self._spool_modelled = "x_v" not in profile.inputs

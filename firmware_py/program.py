@@ -37,11 +37,17 @@ advances only while the program runs): ``value(p) -> (F_ref [N], dF_ref/dt [N/s]
 the cycles completed at p (cyclic segments count each period, sweeps each period of their
 phase), and the block ends that pause or stop it. A block of 10^6 repetitions costs nothing: a
 position is reduced modulo the block's length. Every value is SI inside (N, s, Hz).
+
+:class:`ProgramLibrary` holds the programs the firmware can play, by id: files read and checked
+once at start-up (:func:`read_program`), compiled for the control period without file I/O
+(:func:`compile_program`). Playing one on the rig (position, stop and resume tapers, block ends)
+is firmware_py/program_runner.py's.
 """
 
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -261,7 +267,7 @@ def _cycles_in(segments: tuple[Segment, ...], j: int, dt: float) -> int:
 
 # -- loading -------------------------------------------------------------------------------------
 def _segment(path: Path, where: str, table: dict, dt: float, params: dict[str, float],
-             overrides: dict[str, float]) -> Segment:
+             overrides: dict[str, float], histories: dict[str, tuple]) -> Segment:
     fail = lambda key, problem: ProgramFileError(path, f"{where}.{key}" if key else where, problem)  # noqa: E731
     kind = table.get("type")
     if kind not in SEGMENT_TYPES:
@@ -293,10 +299,12 @@ def _segment(path: Path, where: str, table: dict, dt: float, params: dict[str, f
         unknown = set(values) - {"type", "file"}
         if unknown:
             raise fail(sorted(unknown)[0], "unknown key (misspelt?)")
-        try:
-            history = _read_history((path.parent / name).resolve())
-        except CsvReferenceError as exc:
-            raise fail("file", str(exc)) from exc
+        if name not in histories:  # read once, when the program is read (never while it plays)
+            try:
+                histories[name] = _read_history((path.parent / name).resolve())
+            except CsvReferenceError as exc:
+                raise fail("file", str(exc)) from exc
+        history = histories[name]
         return Segment(type=kind, n=_samples(history[0][-1], dt) + 1, history=history)
     v = check(values, keys, fail)
     if kind == "ramp":
@@ -323,12 +331,42 @@ def _samples(seconds: float, dt: float) -> int:
     return max(1, round(seconds / dt))
 
 
+@dataclass(frozen=True)
+class ProgramSource:
+    """A program file read and checked once (its CSV profiles with it): compiled for a control
+    period and parameters without touching the file system again."""
+
+    path: Path
+    data: dict
+    histories: dict[str, tuple]  # a profile segment's file name -> its (t, F) history
+    id: int
+    name: str
+
+
+def read_program(path: Path | str, *, dt: float = 1e-3) -> ProgramSource:
+    """Read a program file and check it (by compiling it at ``dt``); ProgramFileError names the key."""
+    path = Path(path)
+    data = read_toml(path, lambda key, problem: ProgramFileError(path, key, problem))
+    histories: dict[str, tuple] = {}
+    program = _compile(path, data, histories, dt, {})
+    return ProgramSource(path=path, data=data, histories=histories, id=program.id, name=program.name)
+
+
+def compile_program(source: ProgramSource, *, dt: float, overrides: dict[str, float] | None = None) -> Program:
+    """The program of ``source`` at control period ``dt`` [s]; ``overrides`` as :func:`load_program`."""
+    return _compile(source.path, source.data, source.histories, dt, overrides or {})
+
+
 def load_program(path: Path | str, *, dt: float, overrides: dict[str, float] | None = None) -> Program:
     """Read and check a program file; ``overrides`` (SI, by parameter name: 'amplitude' [N],
     'frequency' [Hz], 'offset' [N]) replace the file's parameter defaults. ProgramFileError
     names the key of any problem."""
     path = Path(path)
     data = read_toml(path, lambda key, problem: ProgramFileError(path, key, problem))
+    return _compile(path, data, {}, dt, overrides or {})
+
+
+def _compile(path: Path, data: dict, histories: dict[str, tuple], dt: float, overrides: dict[str, float]) -> Program:
     fail = lambda key, problem: ProgramFileError(path, key, problem)  # noqa: E731
     top = {k: v for k, v in data.items() if k not in ("segment", "parameters")}
     head = check(top, (Key("id", low=1, high=255, integer=True), Key("name", text=True, default=""),
@@ -336,7 +374,7 @@ def load_program(path: Path | str, *, dt: float, overrides: dict[str, float] | N
     param_keys = tuple(Key(f"parameters.{k}", scale=_scale_of(k), optional=True) for k in PARAMETERS.values())
     p = check(flatten({"parameters": data.get("parameters", {})}), param_keys, fail, prefix="parameters.")
     params = {name: p[f"parameters.{key}"] for name, key in PARAMETERS.items() if p[f"parameters.{key}"] is not None}
-    overrides = {k: float(v) for k, v in (overrides or {}).items() if k in params}
+    overrides = {k: float(v) for k, v in overrides.items() if k in params}
     blocks: list[Block] = []
     items = data.get("segment", [])
     if not isinstance(items, list) or not all(isinstance(t, dict) for t in items):
@@ -344,7 +382,7 @@ def load_program(path: Path | str, *, dt: float, overrides: dict[str, float] | N
     for i, table in enumerate(items):
         where = f"segment[{i}]"
         if table.get("type") != "block":
-            blocks.append(Block((_segment(path, where, table, dt, params, overrides),), 1, "continue"))
+            blocks.append(Block((_segment(path, where, table, dt, params, overrides, histories),), 1, "continue"))
             continue
         b = check({k: v for k, v in table.items() if k != "segment"},
                   (Key("type", choices=("block",)), Key("repeat", low=1, high=1e9, integer=True, default=1),
@@ -353,7 +391,7 @@ def load_program(path: Path | str, *, dt: float, overrides: dict[str, float] | N
         inner = table.get("segment", [])
         if not isinstance(inner, list) or not inner:
             raise fail(f"{where}.segment", "a block needs at least one segment ([[segment.segment]])")
-        segments = tuple(_segment(path, f"{where}.segment[{j}]", s, dt, params, overrides)
+        segments = tuple(_segment(path, f"{where}.segment[{j}]", s, dt, params, overrides, histories)
                          for j, s in enumerate(inner))
         if any(s.type == "block" for s in segments):
             raise fail(f"{where}.segment", "blocks do not nest")
@@ -365,3 +403,57 @@ def load_program(path: Path | str, *, dt: float, overrides: dict[str, float] | N
             raise fail(f"segment[{b}]", "an endless cyclic segment (cycles = 0) must be the program's last")
     return Program(id=head["id"], name=head["name"] or path.stem, description=head["description"],
                    dt=dt, blocks=tuple(blocks), parameters={**params, **overrides})
+
+
+DEFAULT_PROGRAMS_DIR = Path(__file__).resolve().parent.parent / "programs"  # a checkout's programs/
+
+
+class ProgramLibrary:
+    """The test programs the firmware can play, by id (BenchCommand.ScenarioId): program files
+    read and checked once, at start-up; :meth:`program` compiles one without file I/O."""
+
+    def __init__(self, sources=()):
+        self._sources: dict[int, ProgramSource] = {}
+        self._compiled: dict[tuple[int, float], Program] = {}
+        for source in sources:
+            self.add(source)
+
+    @classmethod
+    def from_paths(cls, paths, *, dt: float = 1e-3) -> "ProgramLibrary":
+        """Every ``*.toml`` of each directory and each file named; ProgramFileError names the
+        file and key of the first bad one (or the second file of a duplicate id)."""
+        library = cls()
+        for path in map(Path, paths):
+            files = sorted(path.glob("*.toml")) if path.is_dir() else [path]
+            for file in files:
+                library.add(read_program(file, dt=dt))
+        return library
+
+    def add(self, source: ProgramSource) -> None:
+        other = self._sources.get(source.id)
+        if other is not None and other.path.resolve() != source.path.resolve():
+            raise ProgramFileError(source.path, "id", f"{source.id} is also the id of {other.path}")
+        self._sources[source.id] = source
+
+    @property
+    def ids(self) -> tuple[int, ...]:
+        return tuple(sorted(self._sources))
+
+    def source(self, program_id: int) -> ProgramSource | None:
+        return self._sources.get(program_id)
+
+    def program(self, program_id: int, *, dt: float) -> Program | None:
+        """The program of this id at control period ``dt`` (compiled once), or None."""
+        key = (program_id, dt)
+        if key not in self._compiled:
+            source = self._sources.get(program_id)
+            if source is None:
+                return None
+            self._compiled[key] = compile_program(source, dt=dt)
+        return self._compiled[key]
+
+
+@functools.lru_cache(maxsize=1)
+def default_library() -> ProgramLibrary:
+    """The programs of a checkout's ``programs/`` directory (none in an installed wheel)."""
+    return ProgramLibrary.from_paths([DEFAULT_PROGRAMS_DIR] if DEFAULT_PROGRAMS_DIR.is_dir() else [])

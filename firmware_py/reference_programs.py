@@ -1,15 +1,17 @@
-"""References the firmware can play: preloaded programs by id, or one shaped by the bench PC.
+"""References the firmware can play: a test program by id, or one shaped by the bench PC.
 
 The bench PC selects a reference with BenchCommand.ReferenceMode (hold, sine, step, ramp,
-scenario) and BenchReference's amplitude, frequency and offset (see ``dbc/bench.dbc``). A
-preloaded program (mode "scenario", ScenarioId) is the very factory the in-process simulation
-uses, so a bus run and ``hil sim`` play the same reference bit for bit.
+scenario) and BenchReference's amplitude, frequency and offset (see ``dbc/bench.dbc``). Mode
+"scenario" plays the test program (``programs/*.toml``, firmware_py/program.py) whose id is
+ScenarioId, from the files the firmware loaded at start-up; the in-process simulation and the
+runner's scenarios play the very same files, so a bus run and ``hil sim`` play the same
+reference bit for bit. The seed's references are here as formulas too (:func:`seed_sine`,
+:func:`seed_steps`, :func:`hold_30kn`): the files are tested against them.
 """
 
 from __future__ import annotations
 
-from typing import Callable
-
+from firmware_py.program import Program, ProgramLibrary
 from firmware_py.reference import Ramp, Reference, SineReference, StepSequence
 
 SEED_SINE_AMPLITUDE_N = 30e3  # seed fig. 5.11
@@ -41,33 +43,21 @@ def hold_30kn(dt: float) -> Reference:
     return StepSequence(steps=((1.0, HOLD_FORCE_N),), dt=dt)
 
 
-# ScenarioId -> (name, factory dt -> Reference). Ids are part of the bus contract: never renumber.
-PROGRAMS: dict[int, tuple[str, Callable[[float], Reference]]] = {
-    1: ("seed-sine", seed_sine),
-    2: ("seed-steps", seed_steps),
-    3: ("hold-30kn", hold_30kn),
-}
-
-
 class ReferenceSelectionError(ValueError):
     """A reference selection from the bench PC that the firmware cannot play."""
 
 
-def program_id(factory: Callable[[float], Reference]) -> int:
-    """The ScenarioId of a preloaded factory (ValueError if it is not one)."""
-    for pid, (_, f) in PROGRAMS.items():
-        if f is factory:
-            return pid
-    raise ValueError(f"{factory!r} is not a preloaded reference program")
-
-
 def reference_from_bench(mode: str, *, amplitude: float, frequency: float, offset: float,
-                         cycles: float, ramp_time: float, scenario_id: int, dt: float) -> Reference:
-    """The reference the bench PC asks for (SI; the BenchCommand/BenchReference fields)."""
+                         cycles: float, ramp_time: float, scenario_id: int, dt: float,
+                         programs: ProgramLibrary | None = None) -> Reference | Program:
+    """The reference the bench PC asks for (SI; the BenchCommand/BenchReference fields); for mode
+    "scenario" the test program of that id from ``programs`` (with its own parameters)."""
     if mode == "scenario":
-        if scenario_id not in PROGRAMS:
-            raise ReferenceSelectionError(f"no preloaded reference program {scenario_id}")
-        return PROGRAMS[scenario_id][1](dt)
+        program = None if programs is None else programs.program(scenario_id, dt=dt)
+        if program is None:
+            loaded = ", ".join(map(str, programs.ids)) if programs is not None and programs.ids else "none"
+            raise ReferenceSelectionError(f"no test program {scenario_id} is loaded (loaded: {loaded})")
+        return program
     if mode == "hold":
         return StepSequence(steps=((1.0, offset),), dt=dt)
     if mode == "sine":

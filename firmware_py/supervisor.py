@@ -26,14 +26,16 @@ from dataclasses import dataclass
 from operator import attrgetter, lt
 
 from dbc.frames import BenchCommand, BenchReference
-from dbc.vocabulary import BenchState, FaultCode, PowerLevel, RefusalReason, Request, TripAction
+from dbc.vocabulary import BenchState, FaultCode, PowerLevel, ProgramState, RefusalReason, Request, TripAction
 from firmware_py import detectors as det
 from firmware_py.bench_states import BenchStateMachine, Event
 from firmware_py.controller_config import UNTUNED_FEEDBACK, ControllerConfig
 from firmware_py.force_loop import FAULT_NONE, ControlOutput, SensorSample, feedback_force
 from firmware_py.laws import make_controller
 from firmware_py.records import record_maker
-from firmware_py.reference import Reference, _raised_cosine
+from firmware_py.program import ProgramLibrary
+from firmware_py.program_runner import ProgramRunner
+from firmware_py.reference import _raised_cosine
 from firmware_py.reference_programs import ReferenceSelectionError, reference_from_bench
 
 # Communication faults and their fixed reactions (detector actions come from [safety]).
@@ -91,7 +93,8 @@ class Supervisor:
     (safety included); ``rails``: per reading (SI) the values at or beyond which it is invalid."""
 
     def __init__(self, config: ControllerConfig, rails: dict[str, tuple[float, float]], *,
-                 fixed_point: bool = False, now: float = 0.0, log=None, derived: int = 0):
+                 fixed_point: bool = False, now: float = 0.0, log=None, derived: int = 0,
+                 programs: ProgramLibrary | None = None):
         self.base_config = config
         self.derived = derived  # readings the rig has no transducer for (v_p from x_p, x_v from the model)
         self._use_config(config)
@@ -116,10 +119,11 @@ class Supervisor:
         self.present = 0
         self.soft_limit_active = False
         self.controller = None
-        self.reference: Reference | None = None
-        self._program: tuple | None = None  # the bench PC's reference selection
+        self.programs = ProgramLibrary() if programs is None else programs  # the test programs, by id
+        self.runner: ProgramRunner | None = None  # what ACTIVE plays
+        self.program_id = 0  # the runner's program file id (0: a reference the bench PC shaped)
+        self._selection: tuple | None = None  # the bench PC's selection the runner plays
         self.bench_reference = BenchReference(amplitude=0.0, frequency=1.0, offset=0.0)
-        self.k0 = 0  # sample at which ACTIVE started
         self.hold_force = 0.0
         self.hold_position = 0.0
         self.position_hold = False
@@ -294,6 +298,8 @@ class Supervisor:
         # feedback_force(s, self.config), with the configuration's constants kept
         self.last_force = s.f_cell if self._cell_feedback else self._area_a * (s.p_a - self._alpha * s.p_b)
         self._requests(s, now)
+        if self.runner is not None:
+            self._program_stop()
         x = self._inputs
         x.s, x.f_fb, x.f_l = s, self.last_force, self._area_a * s.p_a - self._area_b * s.p_b
         x.invalid, x.u_prev, x.saturated_prev = self.invalid, self._u_prev, self._saturated_prev
@@ -346,7 +352,7 @@ class Supervisor:
     def _setpoint(self) -> tuple[float, float]:
         state = self.machine.state
         if state == S.ACTIVE:
-            return self.reference.value(self.samples - 1 - self.k0)
+            return self.runner.step()
         if state == S.FAULT_REACTION and self._taper is not None:
             start, k_start, n = self._taper
             w, dw = _raised_cosine((self.samples - k_start) / n)
@@ -446,15 +452,24 @@ class Supervisor:
         self.supply.entered = True
 
     def _activate(self, now: float) -> None:
+        """HOLD -> ACTIVE: the same selection goes on where it was held (a block end's pause is
+        resumed); another one starts bumplessly from the force held."""
         cmd, ref = self._request_cmd, self.bench_reference
-        try:
-            program = reference_from_bench(
-                cmd.reference_mode, amplitude=ref.amplitude, frequency=ref.frequency, offset=ref.offset,
-                cycles=cmd.cycles, ramp_time=cmd.ramp_time, scenario_id=cmd.scenario_id, dt=self.config.dt)
-        except (ValueError, ReferenceSelectionError) as exc:
-            self._refuse(Request.ACTIVATE, RefusalReason.CONFIG, str(exc))
-            self._blocked = self._requested
-            return
+        selection = (cmd.reference_mode, cmd.scenario_id, cmd.cycles, cmd.ramp_time) + (
+            () if cmd.reference_mode == "scenario" else (ref.amplitude, ref.frequency, ref.offset))
+        goes_on = (self.runner is not None and self.runner.resumable and selection == self._selection
+                   and not self.position_hold)
+        program = None
+        if not goes_on:
+            try:
+                program = reference_from_bench(
+                    cmd.reference_mode, amplitude=ref.amplitude, frequency=ref.frequency, offset=ref.offset,
+                    cycles=cmd.cycles, ramp_time=cmd.ramp_time, scenario_id=cmd.scenario_id, dt=self.config.dt,
+                    programs=self.programs)
+            except (ValueError, ReferenceSelectionError) as exc:
+                self._refuse(Request.ACTIVATE, RefusalReason.CONFIG, str(exc))
+                self._blocked = self._requested
+                return
         if self.invalid & self._required():
             self._refuse(Request.ACTIVATE, RefusalReason.FEEDBACK_INVALID, self._invalid_names())
             self._blocked = self._requested
@@ -462,10 +477,27 @@ class Supervisor:
         if self.position_hold:  # back to force control from a position hold: bumpless at the force
             self.controller.reset(f_measured=self.last_force)
             self.hold_force, self.position_hold = self.last_force, False
-        self.reference = program.start_from(self.hold_force)
-        self.k0 = self.samples - 1
+        if goes_on:
+            if self.runner.state == ProgramState.PAUSED:
+                self.runner.resume()
+        else:
+            self.runner = ProgramRunner(program, f_start=self.hold_force, taper_s=self.config.safety.stop_taper_s)
+            self.program_id = cmd.scenario_id if cmd.reference_mode == "scenario" else 0
+            self._selection = selection
         self.machine.fire(Event.ACTIVATE, now)
-        self._say(f"active: reference {cmd.reference_mode}")
+        self._say(f"active: reference {cmd.reference_mode}" + (" (goes on)" if goes_on else ""))
+
+    def _program_stop(self) -> None:
+        """BenchCommand.ProgramStop while ACTIVE: taper the reference out, and back in when cleared."""
+        runner = self.runner
+        if runner is None or self.machine.state != S.ACTIVE:
+            return
+        if self._request_cmd.stop_program:
+            if runner.state in (ProgramState.RUNNING, ProgramState.PAUSED, ProgramState.TAPER_IN):
+                runner.stop()
+                self._say("program stop: tapering to 0 N")
+        elif runner.state in (ProgramState.TAPER_OUT, ProgramState.STOPPED) and runner.resume():
+            self._say("program resumed: tapering in")
 
     def _hold_here(self, force: float | None = None) -> None:
         """Hold what is there now: the setpoint of the moment (bumpless), or the position."""

@@ -32,7 +32,6 @@ import numpy as np
 from benchio.bus_spec import BusSpec, open_bus, parse_bus, socketcan_status
 from dbc import BenchCodec, BenchCommand, BenchReference
 from firmware_py.controller_config import ControllerConfig
-from firmware_py.reference_programs import program_id
 from firmware_py.resolved_config import write_resolved_config
 from hil.bench_pc import BenchPC
 from hil.bus_log import BusRecord, bus_load_percent, read_record, trace_of
@@ -70,11 +69,10 @@ def resolve_bus(text: str | None) -> tuple[BusSpec, str]:
 
 
 def bench_frames(scenario: Scenario, cfg) -> tuple[BenchCommand, BenchReference]:
-    """The bench PC's request for a scenario: power high, the loop ACTIVE on its preloaded program."""
-    try:
-        pid = program_id(scenario.reference)
-    except ValueError as exc:
-        raise RunError(f"scenario {scenario.name}: its reference is not one the firmware has preloaded") from exc
+    """The bench PC's request for a scenario: power high, the loop ACTIVE on its test program."""
+    pid = getattr(scenario.reference, "program_id", None)
+    if pid is None:
+        raise RunError(f"scenario {scenario.name}: its reference is not a test program file the firmware can load")
     command = BenchCommand(enable=True, law=cfg.law, switch=cfg.switch, feedback=cfg.feedback,
                            reference_mode="scenario", scenario_id=pid, hydraulic_request="high")
     return command, BenchReference(amplitude=0.0, frequency=1.0, offset=0.0)
@@ -108,7 +106,8 @@ def _run_processes(scenario: Scenario, spec: BusSpec, mode: str, supply: float, 
             fw_stats_path = children.path("firmware-stats.json")
             # The firmware gets the configuration this run was built with, as a file (resolved_config.py).
             resolved = write_resolved_config(cfg, children.path("controller.json"))
-            fw_args = ["--bus", bus_arg, "--mode", mode, "--resolved-config", str(resolved), "--stats", fw_stats_path]
+            fw_args = ["--bus", bus_arg, "--mode", mode, "--resolved-config", str(resolved), "--stats", fw_stats_path,
+                       "--program", scenario.reference.path]  # the test program it plays, by its id
             profile_args = ["--profile", str(profile)] if profile else []
             fw_args += profile_args
             if fixed_point:

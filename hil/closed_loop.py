@@ -25,7 +25,7 @@ from firmware_py.force_loop import SensorSample, feedback_force
 from firmware_py.laws import make_controller
 from hil.scenarios import Scenario, get_scenario
 from benchio.bench_file import load_bench
-from plant_sim.simulator import PlantSample, PlantSimulator
+from plant_sim.simulator import PlantSimulator
 
 SensorTransform = Callable[[SensorSample], SensorSample]
 CommandTransform = Callable[[float], float]

@@ -60,7 +60,8 @@ class InProcessBench:
 
     def __init__(self, config: ControllerConfig, bench: BenchParameters, *, command: BenchCommand,
                  reference: BenchReference, faults: FaultSchedule | None = None, fixed_point: bool = False,
-                 seed: int = 0, power: str = "high", record_frames: bool = False, log=None, profile=None):
+                 seed: int = 0, power: str = "high", record_frames: bool = False, log=None, profile=None,
+                 programs=None):
         self.dt = config.dt
         self.log = io.StringIO() if log is None else log
         plant = PlantSimulator(bench, dt=self.dt, supply=HydraulicPowerUnit(bench, level=power))
@@ -69,7 +70,8 @@ class InProcessBench:
         if profile is None or profile.closed_by == "index":
             injector = FaultInjector(faults, dt=self.dt, seed=seed) if faulty else None
             self.bench = BenchIO(plant, faults=injector, realtime=False, mode="in-process", log=self.log)
-            self.firmware = FirmwareFrames(config, mode="realtime", fixed_point=fixed_point, log=self.log)
+            self.firmware = FirmwareFrames(config, mode="realtime", fixed_point=fixed_point, log=self.log,
+                                           programs=programs)
         else:
             from firmware_py.profile_frames import ProfileFrames
             from plant_sim.profile_bench_io import ProfileBenchIO, profile_fault_injector
@@ -77,7 +79,8 @@ class InProcessBench:
             injector = profile_fault_injector(faults, profile, dt=self.dt, seed=seed) if faulty else None
             self.bench = ProfileBenchIO(plant, profile, faults=injector, realtime=False, mode="in-process",
                                         log=self.log)
-            self.firmware = ProfileFrames(config, profile, mode="realtime", fixed_point=fixed_point, log=self.log)
+            self.firmware = ProfileFrames(config, profile, mode="realtime", fixed_point=fixed_point, log=self.log,
+                                          programs=programs)
         self.pc_codec = BenchCodec()
         self.command, self.reference = command, reference
         self.record = [] if record_frames else None
@@ -128,11 +131,13 @@ class InProcessBench:
 def run_in_process(config: ControllerConfig, bench: BenchParameters, *, command: BenchCommand,
                    reference: BenchReference, n_samples: int, scenario: str = "", faults: FaultSchedule | None = None,
                    fixed_point: bool = False, seed: int = 0, record_frames: bool = False,
-                   commands: dict[int, BenchCommand] | None = None, profile=None) -> InProcessRun:
+                   commands: dict[int, BenchCommand] | None = None, profile=None,
+                   programs=None) -> InProcessRun:
     """Run ``n_samples`` periods; ``commands`` changes the bench PC's request at given samples;
     ``profile``: a rig's I/O profile (benchio.io_profile) in place of the bench DBC's frames."""
     rig = InProcessBench(config, bench, command=command, reference=reference, faults=faults,
-                         fixed_point=fixed_point, seed=seed, record_frames=record_frames, profile=profile)
+                         fixed_point=fixed_point, seed=seed, record_frames=record_frames, profile=profile,
+                         programs=programs)
     sup = rig.firmware.sup
     names = ("t", "f_ref", "f_ref_rate", "f_l", "f_cell", "f_fb", "error", "u_v", "u_ctrl", "u_unsat",
              "x_v", "x_p", "v_p", "p_a", "p_b", "p_s", "q_a", "q_ref", "q_ff", "integrator", "branch",
@@ -193,6 +198,7 @@ def run_scenario(scenario, *, supply_pa: float | None = None, law: str | None = 
     """A named scenario (hil.scenarios) in process: the bench PC asks for power and the loop."""
     from hil.bus_run import bench_frames
     from hil.closed_loop import controller_config_for
+    from hil.scenarios import programs_of
     from benchio.bench_file import load_bench
 
     supply = scenario.supply_pa if supply_pa is None else float(supply_pa)
@@ -202,4 +208,4 @@ def run_scenario(scenario, *, supply_pa: float | None = None, law: str | None = 
     n = round((scenario.duration_s if duration_s is None else duration_s) / config.dt)
     return run_in_process(config, bench, command=command, reference=reference, n_samples=n, scenario=scenario.name,
                           faults=faults, fixed_point=fixed_point, seed=seed, record_frames=record_frames,
-                          profile=profile)
+                          profile=profile, programs=programs_of(scenario))

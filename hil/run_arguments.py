@@ -24,6 +24,10 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, *, default_scenario:
                                         "default: the scenario's")
     parser.add_argument("--profile", help="the rig's I/O profile (TOML, profiles/): its own DBC's frames, units and "
                                           "sampling in place of dbc/bench.dbc's sensor and valve frames")
+    parser.add_argument("--program", metavar="FILE",
+                        help="a test program (TOML, programs/) in place of the scenario's reference: the scenario "
+                             "gives the law, bench and supply; the run lasts the program (an endless one: "
+                             "the scenario's duration, or --duration where there is one)")
 
 
 def checked_profile(args: argparse.Namespace):
@@ -61,7 +65,25 @@ def checked_scenario(args: argparse.Namespace) -> tuple[Scenario | None, str | N
     args.loaded_profile, problem = checked_profile(args)
     if problem:
         return None, problem
-    return scenario, None
+    if getattr(args, "program", None):
+        scenario, problem = with_program(scenario, args.program)
+    return scenario, problem
+
+
+def with_program(scenario: Scenario, path: str) -> tuple[Scenario | None, str | None]:
+    """``scenario`` playing the test program ``path`` (its length; scored over the whole run)."""
+    from firmware_py.program import ProgramFileError
+    from hil.scenarios import ProgramFile
+
+    program_file = ProgramFile(str(path))
+    try:
+        program = program_file.program(1e-3)
+    except ProgramFileError as exc:
+        return None, str(exc)
+    duration = scenario.duration_s if program.length is None else program.length * program.dt
+    return dataclasses.replace(scenario, name=f"{scenario.name}+{program_file.name}", reference=program_file,
+                               duration_s=duration, period_s=None,
+                               description=f"{scenario.description}; program {path}"), None
 
 
 def add_fault_arguments(parser: argparse.ArgumentParser) -> None:

@@ -3,30 +3,70 @@
 The sine scenarios are the seed's figure 5.11 / 6.5 / 6.8 / 7.1 case: a 30 kN, 1 Hz load-force
 sine on the spring load. They run 4 s; periods 2-4 are scored (whole periods after the first, so
 the start-up transient does not count). The step scenarios are figure 5.10's +-20 and +-40 kN
-steps. The references are the firmware's preloaded programs (firmware_py.reference_programs),
-so that a bus run plays the very same reference. ``SEED_FIGURES`` holds the seed's figures where
-it gives them, for the report tables.
+steps. The references are test program files (``programs/*.toml``, :class:`ProgramFile`): the
+firmware plays the same file by its id, so that a bus run plays the very same reference.
+``SEED_FIGURES`` holds the seed's figures where it gives them, for the report tables.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable
 
 from firmware_py.controller_config import SEED_FLOW_PI
+from firmware_py.program import DEFAULT_PROGRAMS_DIR, Program, ProgramLibrary, compile_program, read_program
+from firmware_py.program_runner import ProgramReference
 from firmware_py.reference import Reference
-from firmware_py.reference_programs import (
-    SEED_SINE_FREQUENCY_HZ,
-    SEED_STEPS_DURATION_S,
-    hold_30kn,
-    seed_sine,
-    seed_steps,
-)
+from firmware_py.reference_programs import SEED_SINE_FREQUENCY_HZ, SEED_STEPS_DURATION_S
 from benchio.bench_file import BAR, DEFAULT_BENCH, MATCHED_VALVE_BENCH
 
 SINE_DURATION_S = 4.0  # 4 periods of the seed's 1 Hz sine; periods 2-4 are scored
 
 SEED_SUPPLY_PA = 250.0 * BAR  # Appendix A: p_S of the scenarios
+
+
+@dataclass(frozen=True)
+class ProgramFile:
+    """A test program file as a scenario's reference: ``(dt) -> Reference`` (its parameters the
+    file's own); the firmware plays the same file, selected by :attr:`program_id`."""
+
+    path: str
+
+    def __call__(self, dt: float) -> Reference:
+        return ProgramReference(dt=dt, program=self.program(dt))
+
+    def program(self, dt: float) -> Program:
+        return _compiled(self.path, dt)
+
+    @property
+    def program_id(self) -> int:
+        return _source(self.path).id
+
+    @property
+    def name(self) -> str:
+        return Path(self.path).stem
+
+
+@functools.lru_cache(maxsize=None)
+def _source(path: str):
+    return read_program(path)
+
+
+@functools.lru_cache(maxsize=None)
+def _compiled(path: str, dt: float) -> Program:
+    return compile_program(_source(path), dt=dt)
+
+
+def programs_of(scenario: "Scenario") -> ProgramLibrary:
+    """The firmware's test programs for a run of ``scenario``: its program file alone."""
+    return ProgramLibrary([_source(scenario.reference.path)])
+
+
+SEED_SINE = ProgramFile(str(DEFAULT_PROGRAMS_DIR / "seed-sine.toml"))
+SEED_STEPS = ProgramFile(str(DEFAULT_PROGRAMS_DIR / "seed-steps.toml"))
+HOLD_30KN = ProgramFile(str(DEFAULT_PROGRAMS_DIR / "hold-30kn.toml"))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -39,7 +79,7 @@ class Scenario:
     supply_pa: float  # default supply pressure p_S [Pa]
     bench_file: str  # bench TOML path (benchio.bench_file)
     duration_s: float  # simulated time [s]
-    reference: Callable[[float], Reference]  # dt [s] -> the force reference
+    reference: Callable[[float], Reference]  # dt [s] -> the force reference (a ProgramFile for bus runs)
     period_s: float | None = None  # scoring: whole periods after the first; None = the whole run
     controller_changes: tuple[tuple[str, object], ...] = field(default=())  # ControllerConfig fields
 
@@ -77,7 +117,7 @@ _LAW_TEXT = {
 def _sine(name: str, law: str, *, bench=DEFAULT_BENCH, note: str = "", changes=()) -> Scenario:
     return Scenario(
         name=name, law=law, supply_pa=SEED_SUPPLY_PA, bench_file=str(bench), duration_s=SINE_DURATION_S,
-        reference=seed_sine, period_s=1.0 / SEED_SINE_FREQUENCY_HZ, controller_changes=tuple(changes),
+        reference=SEED_SINE, period_s=1.0 / SEED_SINE_FREQUENCY_HZ, controller_changes=tuple(changes),
         description=f"30 kN 1 Hz sine, spring load: {_LAW_TEXT[law]}{note}",
     )
 
@@ -85,7 +125,7 @@ def _sine(name: str, law: str, *, bench=DEFAULT_BENCH, note: str = "", changes=(
 def _steps(name: str, law: str) -> Scenario:
     return Scenario(
         name=name, law=law, supply_pa=SEED_SUPPLY_PA, bench_file=str(DEFAULT_BENCH),
-        duration_s=SEED_STEPS_DURATION_S, reference=seed_steps,
+        duration_s=SEED_STEPS_DURATION_S, reference=SEED_STEPS,
         description=f"+-20/+-40 kN steps (fig. 5.10), spring load: {_LAW_TEXT[law]}",
     )
 
@@ -93,7 +133,7 @@ def _steps(name: str, law: str) -> Scenario:
 def _hold(name: str, law: str) -> Scenario:
     return Scenario(
         name=name, law=law, supply_pa=SEED_SUPPLY_PA, bench_file=str(DEFAULT_BENCH), duration_s=HOLD_DURATION_S,
-        reference=hold_30kn, description=f"static hold at +30 kN, spring load: {_LAW_TEXT[law]}",
+        reference=HOLD_30KN, description=f"static hold at +30 kN, spring load: {_LAW_TEXT[law]}",
     )
 
 

@@ -28,8 +28,8 @@ from dbc import (
     ValveCommand,
     load_database,
 )
-from dbc.frames import HydraulicCommand, LoopTiming, SupervisorStatus
-from dbc.vocabulary import BenchState, RefusalReason, Request, TripAction, name_of
+from dbc.frames import HydraulicCommand, LoopTiming, ProgramStatus, SupervisorStatus
+from dbc.vocabulary import BenchState, ProgramState, RefusalReason, Request, TripAction, name_of
 from hil import __main__ as hil_main
 from hil.busload import bus_load, frame_bits_worst_case
 
@@ -82,7 +82,10 @@ FRAME_VALUES = st.one_of(
     st.builds(BenchCommand, enable=st.booleans(), law=LAWS, switch=SWITCHES, feedback=FEEDBACKS,
               reference_mode=st.sampled_from(["hold", "sine", "step", "ramp", "scenario"]),
               reset_fault=st.booleans(), hold=st.booleans(), hydraulic_request=POWER,
-              scenario_id=st.integers(0, 255), cycles=si("cycles"), ramp_time=si("ramp_time")),
+              scenario_id=st.integers(0, 255), cycles=si("cycles"), ramp_time=si("ramp_time"),
+              stop_program=st.booleans()),
+    st.builds(ProgramStatus, state=st.sampled_from([name_of(s) for s in ProgramState]),
+              program_id=st.integers(0, 255), cycles=st.integers(0, 2**24 - 1), time_left_s=st.integers(0, 65535)),
     st.builds(SupervisorStatus, hydraulic_state=POWER, refusal_reason=st.sampled_from([name_of(r) for r in RefusalReason]),
               refused_request=st.sampled_from([name_of(r) for r in Request]), soft_limit_active=st.booleans(),
               trip_action=st.sampled_from([name_of(a) for a in TripAction]),
@@ -128,7 +131,7 @@ def test_database_is_classic_can_at_1_mbit_with_loop_frames_at_1_ms():
     cycles = {m.name: m.cycle_time for m in db.messages}
     assert cycles == {"ValveCommand": 1, "SensorHydraulic": 1, "SensorMotion": 1,
                       "SensorForce": 1, "HydraulicCommand": 100, "ControllerStatus": 10,
-                      "SupervisorStatus": 10, "LoopTiming": 100, "BenchCommand": 100,
+                      "SupervisorStatus": 10, "LoopTiming": 100, "ProgramStatus": 100, "BenchCommand": 100,
                       "BenchReference": 100}
     data_ids = [m.dbc.attributes["E2EDataID"].value for m in db.messages]
     assert len(set(data_ids)) == len(data_ids)
@@ -340,15 +343,15 @@ def test_bus_load_at_the_nominal_loop_rate_is_at_most_60_percent():
     load = bus_load()
     assert load.loop_rate_hz == 1000.0 and load.bitrate == 1_000_000
     # four loop frames (6 + 3 x 8 bytes) at 1 kHz, two status frames at 100 Hz, the power
-    # command (4 bytes), the loop timing and two bench frames at 10 Hz
-    assert load.total_percent == pytest.approx(4 * 13.5 - 2.0 + 2 * 1.35 + 0.095 + 3 * 0.135)
+    # command (4 bytes), the loop timing, the program status and two bench frames at 10 Hz
+    assert load.total_percent == pytest.approx(4 * 13.5 - 2.0 + 2 * 1.35 + 0.095 + 4 * 0.135)
     assert load.total_percent <= 60.0
 
 
 def test_busload_cli_prints_a_table_and_json(capsys):
     assert hil_main.main(["busload"]) == 0
     table = capsys.readouterr().out
-    assert "SensorForce" in table and "55.20 %" in table
+    assert "SensorForce" in table and "55.33 %" in table
     assert hil_main.main(["busload", "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["within_limit"] is True

@@ -18,11 +18,10 @@ import math
 
 import pytest
 
+from firmware_py.program import default_library
 from firmware_py.reference_programs import (
-    PROGRAMS,
     ReferenceSelectionError,
     hold_30kn,
-    program_id,
     reference_from_bench,
     seed_sine,
     seed_steps,
@@ -35,7 +34,8 @@ SAMPLE_TIMES = [0.0, 0.001, 0.037, 0.1, 0.25, 0.4, 0.5123, 0.75, 1.0, 1.999, 2.5
 def select(mode: str, dt: float, *, amplitude=0.0, frequency=0.0, offset=0.0, cycles=0.0,
            ramp_time=0.0, scenario_id=0):
     return reference_from_bench(mode, amplitude=amplitude, frequency=frequency, offset=offset,
-                                cycles=cycles, ramp_time=ramp_time, scenario_id=scenario_id, dt=dt)
+                                cycles=cycles, ramp_time=ramp_time, scenario_id=scenario_id, dt=dt,
+                                programs=default_library())
 
 
 def samples(dt: float):
@@ -173,17 +173,18 @@ def test_scenario_3_holds_30_kn(dt):
 
 
 def test_the_scenario_ids_are_the_bus_contract():
-    assert {pid: name for pid, (name, _) in PROGRAMS.items()} == {1: "seed-sine", 2: "seed-steps", 3: "hold-30kn"}
-    assert (program_id(seed_sine), program_id(seed_steps), program_id(hold_30kn)) == (1, 2, 3)
-    for pid, (_, factory) in PROGRAMS.items():
-        assert select("scenario", 1e-3, scenario_id=pid) == factory(1e-3)
-    with pytest.raises(ValueError, match="not a preloaded reference program"):
-        program_id(lambda dt: seed_sine(dt))
+    """The ids of programs/*.toml are the bus contract, and each file is its seed formula to the bit."""
+    library = default_library()
+    assert {pid: library.source(pid).path.stem for pid in library.ids} == {
+        1: "seed-sine", 2: "seed-steps", 3: "hold-30kn"}
+    for pid, factory in ((1, seed_sine), (2, seed_steps), (3, hold_30kn)):
+        program, formula = select("scenario", 1e-3, scenario_id=pid), factory(1e-3)
+        assert all(program.value(k) == formula.value(k) for k in range(0, 6000, 3))
 
 
 @pytest.mark.parametrize("mode, changes, message", [
-    ("scenario", dict(scenario_id=0), "no preloaded reference program 0"),
-    ("scenario", dict(scenario_id=4), "no preloaded reference program 4"),
+    ("scenario", dict(scenario_id=0), "no test program 0 is loaded (loaded: 1, 2, 3)"),
+    ("scenario", dict(scenario_id=4), "no test program 4 is loaded (loaded: 1, 2, 3)"),
     ("sine", dict(amplitude=1e3, frequency=0.0), "a sine reference needs a frequency > 0"),
     ("sine", dict(amplitude=1e3, frequency=-1.0), "a sine reference needs a frequency > 0"),
     ("ramp", dict(amplitude=1e3, ramp_time=0.0), "a ramp needs a ramp time > 0"),
