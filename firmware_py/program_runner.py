@@ -11,7 +11,8 @@ or any :class:`~firmware_py.reference.Reference` one control sample per :meth:`s
   tapers to 0 N (a raised cosine over ``taper_s``), then STOPPED (F_ref = 0 N). p stays where the
   stop came;
 - :meth:`resume` after a stop: TAPER_IN: the ``taper_s`` before p play again, rising from 0 to
-  the full value, then RUNNING from p: the specimen sees the program go on where it stopped;
+  the full value, then RUNNING from p: the specimen sees the program go on where it stopped (a
+  taper out still running ends first; a stop during the taper in tapers out from there);
 - the cycles played during the tapers are counted apart (:attr:`taper_cycles`), never as the
   program's (:attr:`cycles`);
 - after its last sample the program holds its last value (DONE).
@@ -79,16 +80,14 @@ class ProgramRunner:
             self._taper_out(final=False, flat=True)
 
     def resume(self) -> bool:
-        """Go on: from a block end's pause at once, from a stop by the taper in. False when done."""
+        """Go on: from a block end's pause at once, from a stop by the taper in (a taper out
+        still running ends first: call again). False when done."""
         if self.state == ProgramState.PAUSED:
             self.state = ProgramState.RUNNING
-        elif self.state in (ProgramState.STOPPED, ProgramState.TAPER_OUT) and not self._final:
-            scale = self._scale_now()
-            start = max(0, self.p - self.n_taper)
-            self._count_taper(start, self.p)
-            self._start_taper(ProgramState.TAPER_IN, start, self.p - start, scale, 1.0)
-            if self._n == 0:
-                self.state = ProgramState.RUNNING
+        elif self.state == ProgramState.STOPPED and not self._final:
+            # the taper's length before p (held at the program's start if p is nearer to it)
+            self._count_taper(max(0, self.p - self.n_taper), self.p)
+            self._start_taper(ProgramState.TAPER_IN, self.p - self.n_taper, self.n_taper, 0.0, 1.0)
         return self.resumable
 
     # -- one sample ---------------------------------------------------------------------------------
@@ -132,11 +131,13 @@ class ProgramRunner:
         """To 0 N from the scale of the moment: the program playing on (its cycles counted apart),
         or (``flat``) the value held at a block end."""
         scale = self._scale_now()
+        # from the position playing now: p, or where a taper in had got to (p not reached yet)
+        start = max(0, self._from + self._tau) if self.state == ProgramState.TAPER_IN else self.p
         self._final = final
-        self._start_taper(ProgramState.TAPER_OUT, self.p, self.n_taper, scale, 0.0)
+        self._start_taper(ProgramState.TAPER_OUT, start, self.n_taper, scale, 0.0)
         self._flat = self._last[0] if flat else None
         if not flat:
-            self._count_taper(self.p, self.p + self.n_taper)
+            self._count_taper(start, start + self.n_taper)
 
     def _start_taper(self, state: ProgramState, start: int, n: int, scale0: float, scale1: float) -> None:
         self.state, self._from, self._n, self._tau = state, start, n, 0
@@ -156,7 +157,12 @@ class ProgramRunner:
             self.state = ProgramState.DONE if self._final else ProgramState.STOPPED
             self._last = (0.0, 0.0)
             return self._last
-        f, rate = self._ref.value(self._from + tau) if self._flat is None else (self._flat, 0.0)
+        if self._flat is not None:
+            f, rate = self._flat, 0.0
+        elif self._from + tau < 0:  # a taper in before the program's start: its first value
+            f, rate = self._ref.value(0)[0], 0.0
+        else:
+            f, rate = self._ref.value(self._from + tau)
         w, dw_ds = _raised_cosine(tau / n)
         span = self._scale1 - self._scale0
         scale = self._scale0 + span * w

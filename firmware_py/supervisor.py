@@ -496,7 +496,7 @@ class Supervisor:
             if runner.state in (ProgramState.RUNNING, ProgramState.PAUSED, ProgramState.TAPER_IN):
                 runner.stop()
                 self._say("program stop: tapering to 0 N")
-        elif runner.state in (ProgramState.TAPER_OUT, ProgramState.STOPPED) and runner.resume():
+        elif runner.state == ProgramState.STOPPED and runner.resume():  # (a taper out ends first)
             self._say("program resumed: tapering in")
 
     def _hold_here(self, force: float | None = None) -> None:

@@ -93,18 +93,31 @@ def test_resume_tapers_back_in_and_goes_on_where_the_program_stopped(tmp_path):
     assert r.cycles == 4 and r.taper_cycles == 1  # 0.5 + 0.5 cycles in the tapers
 
 
-def test_a_stop_during_the_taper_in_starts_from_the_scale_of_the_moment(tmp_path):
+def test_a_stop_during_the_taper_in_tapers_out_from_where_it_had_got(tmp_path):
     p = program(tmp_path, SINE)
     r = ProgramRunner(p, f_start=p.value(0)[0], taper_s=0.2)
     play(r, 500)
     r.stop()
     play(r, 300)
     r.resume()
-    play(r, 100)  # half way in: scale 0.5
+    play(r, 100)  # half way in: positions 300..399 at a scale rising to 0.5
     r.stop()
-    f, _ = r.step()
-    assert abs(f) <= 0.5 * abs(p.value(500)[0]) + 25e3 * 0.01
-    assert max(abs(x) for x in play(r, 250)) <= 0.5 * 25e3
+    out = play(r, 201)
+    n = 200
+    assert out[:n] == pytest.approx([p.value(400 + t)[0] * 0.5 * (1 - w(t / n)) for t in range(n)], abs=1e-6)
+    assert out[n] == 0.0 and r.state == S.STOPPED and r.p == 500 and play(r, 5) == [0.0] * 5
+
+
+def test_a_resume_near_the_start_holds_the_first_value_while_it_rises(tmp_path):
+    p = program(tmp_path, SINE)
+    r = ProgramRunner(p, f_start=p.value(0)[0], taper_s=0.1)
+    play(r, 30)
+    r.stop()
+    play(r, 150)
+    r.resume()
+    out = play(r, 100)
+    assert out == pytest.approx([p.value(max(0, 30 - 100 + t))[0] * w(t / 100) for t in range(100)], abs=1e-6)
+    assert play(r, 3) == [p.value(30 + k)[0] for k in range(3)]
 
 
 @pytest.mark.parametrize("end", ["hold", "stop"])
@@ -134,13 +147,16 @@ def test_a_reference_plays_as_well_without_cycles():
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.lists(st.tuples(st.sampled_from(["stop", "resume", "run"]), st.integers(1, 300)), max_size=12))
+@given(st.lists(st.tuples(st.sampled_from(["stop", "resume", "run"]), st.integers(1, 300)), max_size=16))
 def test_under_any_stops_and_resumes_the_program_is_never_skipped_nor_exceeded(tmp_path_factory, actions):
     """Whatever the operator does, running samples are the program's next ones (p counts up by
-    one each), and no taper goes beyond the program's own peak."""
+    one each), no taper goes beyond the program's own peak, and the value never jumps."""
     p = program(tmp_path_factory.mktemp("p"), SINE)
     r = ProgramRunner(p, f_start=p.value(0)[0], taper_s=0.1)
     peak = 25e3
+    # a sample's step at most the program's (2 pi 2 Hz 20 kN dt) plus the taper's (pi/2 25 kN / 100)
+    most = 2 * math.pi * 2.0 * 20e3 * DT + math.pi / 2 * peak / 100 + 1.0
+    f_prev = p.value(0)[0]
     for action, n in actions:
         if action == "stop":
             r.stop()
@@ -150,6 +166,8 @@ def test_under_any_stops_and_resumes_the_program_is_never_skipped_nor_exceeded(t
             before, state = r.p, r.state
             f, rate = r.step()
             assert abs(f) <= peak + 1e-6 and math.isfinite(rate)
+            assert abs(f - f_prev) <= most, (state, r.state)  # no jump, whatever the order
+            f_prev = f
             if r.state == S.RUNNING and state == S.RUNNING:
                 assert r.p == before + 1 and f == p.value(before)[0]
             elif state in (S.TAPER_OUT, S.STOPPED):
