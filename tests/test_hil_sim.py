@@ -230,11 +230,13 @@ def test_cli_bad_input_exits_2_with_a_message(argv, word, capsys):
     assert word in capsys.readouterr().err
 
 
-def test_cli_list_names_every_scenario(capsys):
+def test_cli_list_names_every_scenario_and_program(capsys):
     assert hil_main(["list"]) == 0
     out = capsys.readouterr().out
     for name in SCENARIOS:
         assert name in out
+    assert "id 1   seed-sine.toml" in out and "endless" in out and "id 2   seed-steps.toml" in out
+    assert "4.25 s" in out  # the steps' length
 
 
 def test_fixed_point_runs_the_same_scenario_close_to_the_float_law():
