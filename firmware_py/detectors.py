@@ -265,11 +265,12 @@ class FrozenSensor(Detector):
     """A reading identical over N samples while the valve is open and the piston moves.
 
     Except the readings the force loop regulates (p_A and p_B with pressure feedback, F_cell with
-    the load cell) in a sample where the loop holds its force: the error within
-    ``settled_error`` and every regulated reading unchanged. A loop that holds a constant force
-    while the specimen creeps keeps them constant by its own action (within one DBC quantum),
-    which is not a stuck transducer; a stuck one shows as the loop's error, or as its partner
-    (the other chamber) changing."""
+    the load cell) in a sample where the loop holds a constant force: the reference unchanged
+    since the last sample, the error within ``settled_error`` and every regulated reading
+    unchanged. A loop that holds a constant force while the specimen creeps keeps them constant
+    by its own action (within one DBC quantum), which is not a stuck transducer. While the
+    reference moves (a sine even at its peak) a regulated reading that stops changing is
+    counted as before; in a hold, a stuck one shows as its partner (the other chamber) changing."""
 
     WATCHED = ("p_a", "p_b", "x_p", "f_cell")
 
@@ -288,6 +289,7 @@ class FrozenSensor(Detector):
         self.needs = mask("v_p")
         self.present = 0
         self.frozen: str | None = None
+        self._f_ref_prev: float | None = None
 
     def update(self, x: Inputs) -> int:
         moving = abs(x.u_prev) > self._min_valve and abs(x.s.v_p) > self._min_velocity
@@ -297,8 +299,9 @@ class FrozenSensor(Detector):
         tripped = None
         last, count = self._last, self._count
         values = self._readings(x.s)
-        holding = (moving and x.force_control and x.tracking_error <= self._settled_error
-                   and all(values[i] == last[i] for i in self._regulated))
+        holding = (moving and x.force_control and x.f_ref == self._f_ref_prev
+                   and x.tracking_error <= self._settled_error and all(values[i] == last[i] for i in self._regulated))
+        self._f_ref_prev = x.f_ref
         for i, value in enumerate(values):
             if not moving or invalid & self._bits[i] or value != last[i] or (holding and i in self._regulated):
                 count[i] = 0

@@ -48,8 +48,8 @@ class Check:
 class FrozenSensorCheck:
     samples: int  # identical readings over this many samples ...
     min_valve: float  # ... while |u_v| > this [-] ...
-    min_velocity: float  # ... and |v_p| > this [m/s]; the regulated readings not while the loop
-    settled_error: float  # holds its force: |F_ref - F| <= this [N] and all of them unchanged
+    min_velocity: float  # ... and |v_p| > this [m/s]; the regulated readings not while the loop holds
+    settled_error: float  # a constant F_ref: |F_ref - F| <= this [N], all of them unchanged
     action: TripAction
 
 

@@ -21,7 +21,7 @@ from dbc import BenchCodec, BenchCommand, BenchReference
 from dbc.vocabulary import FIRST_DETECTOR, BenchState, FaultCode, PowerLevel, RefusalReason, Request, TripAction
 from firmware_py.bench_states import Event
 from firmware_py.controller_config import load_controller_config
-from firmware_py.detectors import soft_limit
+from firmware_py.detectors import FrozenSensor, Inputs, soft_limit
 from firmware_py.force_loop import ForceController, SensorSample
 from firmware_py.supervisor import Supervisor
 from benchio.bench_file import load_bench
@@ -551,6 +551,24 @@ def test_a_chamber_pressure_stuck_while_its_partner_changes_is_frozen():
     _holding_while_moving(rig, SC.frozen_sensor.samples + 1, p_b_wobble=1.0)
     assert_interlocked(rig, FaultCode.FROZEN_SENSOR)
     assert "p_a" in rig.sup.trips[0].detail
+
+
+@pytest.mark.parametrize("f_ref_step, trips", [(0.0, False), (1.0, True)])
+def test_regulated_pressures_constant_while_the_reference_moves_are_frozen(f_ref_step, trips):
+    """The exemption is for a loop holding a constant force: with the reference moving by even
+    1 N a sample (a sine at its peak) and the error settled, p_A and p_B identical for N samples
+    while the piston moves are frozen, as before."""
+    detector = FrozenSensor(CONFIG)
+    n = SC.frozen_sensor.samples
+    s = reading(5e3, v_p=0.05)
+    codes = []
+    for k in range(3 * n):
+        x = Inputs(s=replace(s, x_p=1e-4 * k, f_cell=s.f_cell + k % 3), f_ref=5e3 + f_ref_step * k,
+                   u_prev=0.3, force_control=True, tracking_error=50.0)
+        codes.append(detector.update(x))
+    assert (FaultCode.FROZEN_SENSOR in codes) == trips
+    if trips:
+        assert codes.index(FaultCode.FROZEN_SENSOR) == n and detector.frozen == "p_a"
 
 
 def test_readings_identical_at_rest_are_not_frozen():
