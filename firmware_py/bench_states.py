@@ -69,7 +69,7 @@ class BenchStateMachine:
 
     __slots__ = ("state", "entered_at", "history")
 
-    def __init__(self, now: float = 0.0):
+    def __init__(self, now: float):
         self.state = BenchState.NOT_READY
         self.entered_at = now
         self.history: list[tuple[float, BenchState, Event, BenchState]] = []
@@ -78,7 +78,8 @@ class BenchStateMachine:
         return (self.state, event) in TRANSITIONS
 
     def fire(self, event: Event, now: float) -> bool:
-        """Take the transition ``event`` names from the current state; False if there is none."""
+        """Take the transition ``event`` names from the current state; False if there is none.
+        The history keeps the last 1000 transitions at most: a 1001st drops the oldest 500."""
         target = TRANSITIONS.get((self.state, event))
         if target is None:
             return False

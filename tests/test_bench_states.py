@@ -113,10 +113,14 @@ def test_the_history_records_a_run_in_order():
 
 
 def test_the_history_stays_bounded_and_keeps_the_newest():
+    """At most the last 1000 transitions: when a 1001st comes, the oldest 500 go (the log's
+    memory stays flat over a long test)."""
     m = machine_in(S.HOLD)
+    lengths = []
     for i in range(3000):
         m.fire(E.ACTIVATE if m.state == S.HOLD else E.HOLD, float(i))
-    assert len(m.history) <= 1000
+        lengths.append(len(m.history))
+    assert lengths == [n if n <= 1000 else 501 + (n - 1001) % 500 for n in range(1, 3001)]
     assert m.history[-1] == (2999.0, S.ACTIVE, E.HOLD, S.HOLD)
     assert [t for t, *_ in m.history] == [float(i) for i in range(3000 - len(m.history), 3000)]
 
