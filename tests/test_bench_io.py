@@ -134,6 +134,48 @@ def test_the_watchdog_closes_the_valve_after_3_periods_without_a_valid_command(r
     assert b.applied == (q(0.1), True)
 
 
+@pytest.mark.parametrize("realtime", [False, True], ids=["lockstep", "realtime"])
+def test_disabling_commands_keep_the_watchdog_fed(realtime):
+    """A controller that sends ValveEnable = 0 every period is alive: no watchdog timeout."""
+    b = bench_io(realtime=realtime)
+    for _ in range(10):
+        assert period(b, command(0.4, b.k, enable=False)) == [True]
+    assert b.stats.driver_timeouts == 0 and b.applied == (0.0, False)
+    assert b.stats.disabled_commands == 10 and b.stats.commands == 10 and b.stats.deadline_misses == 0
+
+
+@pytest.mark.parametrize("realtime", [False, True], ids=["lockstep", "realtime"])
+def test_after_a_disabling_answer_no_second_command_for_the_sample_opens_the_valve(realtime):
+    b = bench_io(realtime=realtime)
+    period(b, command(0.3, b.k))
+    assert period(b, command(0.0, b.k, enable=False), command(0.5, b.k)) == [True, False]
+    assert b.applied == (0.0, False) and b.stats.stale_commands == 1
+
+
+def test_each_applied_command_is_counted_once():
+    b = bench_io()
+    for i in range(5):
+        period(b, command(0.1 * i, b.k))
+    assert (b.stats.commands, b.stats.enabled_commands, b.stats.late_commands) == (5, 5, 0)
+
+
+def test_late_commands_keep_the_valve_and_its_watchdog_and_are_counted():
+    """Real time: an answer to the previous sample is applied late (the newest word on the
+    valve), and a run of them keeps the watchdog fed."""
+    b = bench_io(realtime=True)
+    period(b, command(0.2, b.k))
+    for i in range(6):
+        period(b, command(0.1 + 0.01 * i, b.k - 1))
+    assert b.applied == (q(0.15), True) and b.stats.driver_timeouts == 0
+    assert b.stats.late_commands == 6 and b.stats.deadline_misses == 6
+
+
+def test_at_the_first_sample_there_is_no_previous_one_to_answer_late():
+    b = bench_io(realtime=True)
+    assert period(b, command(0.5, 65535)) == [False]  # "sample -1": stale, not late
+    assert b.applied == (0.0, False) and b.stats.stale_commands == 1 and b.stats.late_commands == 0
+
+
 # --- the power unit ---------------------------------------------------------------------------------
 
 def test_the_power_unit_lowers_on_one_hydraulic_command_and_raises_on_two_in_a_row():
@@ -193,6 +235,26 @@ def test_after_its_watchdog_the_power_unit_takes_a_restarted_controllers_count()
     period(b, power("low", 4))
     period(b, power("low", 5))
     assert b.plant.supply.level == "low" and b.stats.stale_power_commands == 2 and accounted(b)
+
+
+def test_a_hydraulic_command_is_never_the_answer_to_a_sample():
+    """Only a valve command answers sample k (the lockstep plant waits for it): a power command,
+    taken or stale, does not."""
+    b = bench_io(power="off")
+    b.publish()
+    assert b.receive(power("low", 500)) is False
+    assert b.receive(power("low", 400)) is False  # older: ignored
+    assert b.stats.stale_power_commands == 1 and not b.answered
+
+
+def test_a_command_half_the_index_range_away_counts_as_newer():
+    """Less than half the range behind is older; exactly half is the far side (a restart)."""
+    b = bench_io(power="off")
+    period(b, power("low", 40000))
+    period(b, power("low", 40000 - 32767))  # 32767 behind: older
+    assert b.stats.stale_power_commands == 1
+    period(b, power("off", 40000 - 32768))  # half the range: taken
+    assert b.stats.stale_power_commands == 1 and b.plant.supply.level == "off"
 
 
 def _silent_power_periods_until_off() -> int:
