@@ -149,13 +149,20 @@ def test_hil_run_cli_writes_metrics_and_a_log_that_cantools_decodes_and_can_play
     spec = parse_bus(bus if bus != "local" else f"local:replay-{os.getpid()}")
     listener = open_bus(spec)
     try:
-        player = subprocess.run([sys.executable, "-m", "can.player", "-i", spec.interface, "-c", spec.channel,
-                                 "--ignore-timestamps", str(log)], capture_output=True, text=True, timeout=120)
-        assert player.returncode == 0, player.stderr
-        received, deadline = 0, time.monotonic() + 20
+        # Received while the player sends (a listener that waited for the player's end would need
+        # a socket buffer for the whole log: vcan0 in the emulated VM dropped 57 of 10980 so).
+        player = subprocess.Popen([sys.executable, "-m", "can.player", "-i", spec.interface, "-c", spec.channel,
+                                   "--ignore-timestamps", str(log)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                  text=True)
+        received, deadline = 0, time.monotonic() + 300
         while received < frames_in_log and time.monotonic() < deadline:
-            if listener.recv(0.5) is not None:
+            ended = player.poll() is not None
+            if listener.recv(2.0 if ended else 0.5) is not None:
                 received += 1
+            elif ended:
+                break  # the player has ended and nothing more comes
+        _, err = player.communicate(timeout=120)
+        assert player.returncode == 0, err
     finally:
         listener.shutdown()
     assert received == frames_in_log
