@@ -13,6 +13,24 @@ SAMPLE_INDEX_MODULO = 1 << 16  # SensorForce.SampleIndex / ValveCommand.SampleIn
 SAMPLE_INDEX_LOW_MODULO = 1 << 8  # SampleIndexLow of SensorHydraulic and SensorMotion
 
 
+class SampleIndexUnwrapper:
+    """Sample indices as a receiver sees them (mod 2**16, in arrival order) back to a count: each
+    index is placed within half the range of the previous one, so a step back is negative."""
+
+    def __init__(self):
+        self.last: int | None = None
+
+    def __call__(self, wire: int) -> int:
+        if self.last is None:
+            self.last = wire
+            return wire
+        delta = (wire - self.last) % SAMPLE_INDEX_MODULO
+        if delta > SAMPLE_INDEX_MODULO // 2:
+            delta -= SAMPLE_INDEX_MODULO
+        self.last += delta
+        return self.last
+
+
 @dataclass(frozen=True, kw_only=True, slots=True)
 class ValveCommand:
     """Controller -> valve driver, every control period (frame ValveCommand)."""

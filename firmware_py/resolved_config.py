@@ -35,10 +35,15 @@ def _plain(value):
     return value
 
 
+def resolved_config_json(config: ControllerConfig) -> str:
+    """``config`` as the text of a resolved-configuration file (JSON, SI)."""
+    return json.dumps({"format": FORMAT, "config": _plain(config)}, indent=1, allow_nan=False)
+
+
 def write_resolved_config(config: ControllerConfig, path: Path | str) -> Path:
     """Write ``config`` to ``path`` (JSON, SI); returns the path."""
     path = Path(path)
-    path.write_text(json.dumps({"format": FORMAT, "config": _plain(config)}, indent=1, allow_nan=False))
+    path.write_text(resolved_config_json(config))
     return path
 
 

@@ -14,27 +14,12 @@ import can
 import numpy as np
 
 from dbc import BenchCodec, FrameError, SampleAssembler, TransducerSample, ValveCommand
-from dbc.frames import SAMPLE_INDEX_MODULO, SensorForce, SensorHydraulic, SensorMotion
+from dbc.frames import SampleIndexUnwrapper, SensorForce, SensorHydraulic, SensorMotion
 from hil.busload import bus_load, frame_bits_worst_case
 from firmware_py.controller_config import ControllerConfig
 from firmware_py.force_loop import feedback_force
 from hil.closed_loop import Trace
 from hil.scenarios import Scenario
-
-
-class _Unwrapper:
-    def __init__(self):
-        self.last: int | None = None
-
-    def __call__(self, wire: int) -> int:
-        if self.last is None:
-            self.last = wire
-            return wire
-        delta = (wire - self.last) % SAMPLE_INDEX_MODULO
-        if delta > SAMPLE_INDEX_MODULO // 2:
-            delta -= SAMPLE_INDEX_MODULO
-        self.last += delta
-        return self.last
 
 
 @dataclass(frozen=True)
@@ -61,7 +46,7 @@ def read_record(messages: list[can.Message], codec: BenchCodec | None = None) ->
     """Decode every recorded frame (E2E CRC checked; counters not, a recorder joins late)."""
     codec = BenchCodec() if codec is None else codec
     assembler = SampleAssembler()
-    unwrap_sample, unwrap_command = _Unwrapper(), _Unwrapper()
+    unwrap_sample, unwrap_command = SampleIndexUnwrapper(), SampleIndexUnwrapper()
     samples: dict[int, TransducerSample] = {}
     sample_time: dict[int, float] = {}
     commands: dict[int, ValveCommand] = {}

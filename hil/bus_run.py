@@ -89,7 +89,7 @@ def _pending(recorder: BusRecorder) -> bool:
 def _run_processes(scenario: Scenario, spec: BusSpec, mode: str, supply: float, n_samples: int,
                    fixed_point: bool, recorder: BusRecorder, command: BenchCommand,
                    reference: BenchReference, faults: list[str], seed: int, cfg: ControllerConfig,
-                   profile: str | None = None) -> tuple[dict, dict]:
+                   profile: str | None = None, record_path: str | None = None) -> tuple[dict, dict]:
     """Start recorder, firmware, bench PC and plant; run; stop them all. (plant stats, firmware stats)."""
     dt = cfg.dt
     # Real time on a 2-core bench PC: firmware and plant each on a core of its own (the runner,
@@ -106,6 +106,13 @@ def _run_processes(scenario: Scenario, spec: BusSpec, mode: str, supply: float, 
             fw_stats_path = children.path("firmware-stats.json")
             # The firmware gets the configuration this run was built with, as a file (resolved_config.py).
             resolved = write_resolved_config(cfg, children.path("controller.json"))
+            recorder_child = None
+            if record_path is not None:  # the bench PC's data acquisition, a listener of its own (daq/)
+                recorder_child = children.python("recorder", "daq", "record", "--bus", bus_arg, "--out",
+                                                 str(record_path), "--resolved-config", str(resolved),
+                                                 "--program", scenario.reference.path, "--until-firmware-stops")
+                _wait_for(lambda: "recording" in recorder_child.stderr_tail(), children, timeout=30.0,
+                          what="the recorder to open the bus")
             fw_args = ["--bus", bus_arg, "--mode", mode, "--resolved-config", str(resolved), "--stats", fw_stats_path,
                        "--program", scenario.reference.path]  # the test program it plays, by its id
             profile_args = ["--profile", str(profile)] if profile else []
@@ -144,6 +151,12 @@ def _run_processes(scenario: Scenario, spec: BusSpec, mode: str, supply: float, 
             # every frame before it too (one bus, one order).
             _wait_for(lambda: recorder.status is not None and recorder.status.state == "stopped",
                       children, timeout=20.0, what="the recorder to see the firmware's last frame")
+            if recorder_child is not None:  # it ends at the same frame and closes its file
+                recorder_child.expected_exit = True
+                try:
+                    children.wait(recorder_child, timeout=30.0)
+                except TimeoutError as exc:
+                    raise RunError(f"{exc}: {recorder_child.stderr_tail()}") from exc
             return json.loads(Path(stats_path).read_text()), json.loads(Path(fw_stats_path).read_text())
         finally:
             if bench_pc is not None:
@@ -159,7 +172,7 @@ def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "loc
                duration_s: float | None = None, supply_pa: float | None = None, law: str | None = None,
                fixed_point: bool = False, log_path: Path | str | None = None, faults: list[str] = (),
                fault_file: str | None = None, seed: int = 0, announce=print,
-               profile: str | None = None) -> BusRunResult:
+               profile: str | None = None, record_path: Path | str | None = None) -> BusRunResult:
     """Run ``scenario`` with firmware and plant as processes on a bus; see the module docstring."""
     supply = scenario.supply_pa if supply_pa is None else float(supply_pa)
     cfg = controller_config_for(scenario, law=law, supply_pa=supply)
@@ -168,6 +181,9 @@ def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "loc
     n_samples = round(duration / dt)
     if n_samples < 1:
         raise RunError(f"duration {duration} s is shorter than one control period")
+    if record_path is not None and profile:
+        raise RunError("--record with --profile: the recorder decodes the bench DBC's frames only (not yet a "
+                       "rig's own)")
     FaultSchedule.from_cli(list(faults))  # refuse a bad --fault here, naming it
     if fault_file:
         FaultSchedule.from_toml(fault_file)
@@ -182,7 +198,8 @@ def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "loc
         fault_args = [a for f in faults for a in ("--fault", f)] + (["--fault-file", str(fault_file)]
                                                                       if fault_file else [])
         plant_stats, fw_stats = _run_processes(scenario, spec, mode, supply, n_samples, fixed_point, recorder,
-                                               command, reference, fault_args, seed, cfg, profile)
+                                               command, reference, fault_args, seed, cfg, profile,
+                                               None if record_path is None else str(record_path))
     finally:
         signal.signal(signal.SIGTERM, previous_term)
     if profile:

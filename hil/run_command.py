@@ -23,6 +23,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", help="write the metrics here")
     parser.add_argument("--log", help="record every frame here: candump .log, .blf or .asc by the suffix")
     parser.add_argument("--png", help="plot of the run (reference and force, error, valve, pressures)")
+    parser.add_argument("--record", metavar="FILE.h5", help="the bench PC's data acquisition: every sample's "
+                                                            "signals (SI) and the cycles, HDF5 (python -m daq)")
     add_fault_arguments(parser)
 
 
@@ -82,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
         result = run_on_bus(scenario, bus=args.bus, mode=args.mode, duration_s=args.duration,
                             supply_pa=supply_pa, law=args.controller, fixed_point=args.fixed_point,
                             log_path=args.log, faults=args.fault, fault_file=args.fault_file, seed=args.seed,
-                            profile=args.profile if args.loaded_profile is not None else None)
+                            profile=args.profile if args.loaded_profile is not None else None,
+                            record_path=args.record)
     except (BusConfigError, ConfigError, BenchFileError, FaultScheduleError) as exc:
         return _fail(str(exc))
     except can.CanError as exc:
@@ -103,6 +106,8 @@ def run(args: argparse.Namespace) -> int:
         if args.log:
             dbc = args.loaded_profile.dbc_path if args.loaded_profile is not None else "dbc/bench.dbc"
             print(f"  wrote {args.log} (decode: cantools decode {dbc} < {args.log})")
+        if args.record:
+            print(f"  wrote {args.record} (python -m daq show {args.record})")
         if args.png:
             from hil.plots import write_png
 

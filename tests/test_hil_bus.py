@@ -10,6 +10,7 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -72,6 +73,43 @@ def test_lockstep_bus_run_equals_the_in_process_run_sample_for_sample(bus, name)
     assert m["frame_errors"] == 0 and m["first_out"] == "none" and m["driver_timeouts"] == 0
     assert 50.0 < m["bus_load_percent"] <= 60.0
     assert run_problems(m) == []
+
+
+def test_a_recorded_run_holds_every_sample_as_the_run_saw_it_and_the_seed_sines_cycle(bus, tmp_path):
+    """hil run --record: the bench PC's recorder (daq/) as a child on the run's bus."""
+    from daq.hdf5_recording import read_recording
+
+    scenario = get_scenario("ff-sine")
+    out = tmp_path / "run.h5"
+    result = run_on_bus(scenario, bus=bus, mode="lockstep", duration_s=2.2, announce=lambda _: None,
+                        record_path=out)
+    assert run_problems(result.metrics) == []
+    rec = read_recording(out)
+    samples, trace = rec["samples"], result.trace
+    n = len(trace.t)
+    first = int(np.flatnonzero(samples["valve_enable"])[0])  # the trace starts at the loop's first sample
+    assert len(samples["k"]) == first + n and np.array_equal(samples["k"], np.arange(first + n))
+    for field in ("p_a", "p_b", "p_s", "x_p", "v_p", "x_v", "f_cell"):  # decoded from the same frames
+        np.testing.assert_array_equal(samples[field][first:], getattr(trace, field), err_msg=field)
+    np.testing.assert_array_equal(samples["u_v"][first:], trace.u_v)
+    assert samples["answered"].all()
+    # The seed sine (30 kN, 1 Hz): its first whole period, counted by mean crossings.
+    cycles = rec["cycles"]
+    assert list(cycles["cycle"]) == [1]
+    assert cycles["amplitude"][0] == pytest.approx(30e3, rel=0.02)
+    assert abs(cycles["mean"][0]) < 0.02 * 30e3
+    states = [int(x) for x in rec["events"]["state"]]
+    assert states[-1] == 8 and 4 in states  # ACTIVE, and the firmware's last status (STOPPED)
+    assert rec.metadata["program"] == Path(scenario.reference.path).read_text()
+    assert rec.configuration["config"]["law"] == "ff"
+    shown = subprocess.run([sys.executable, "-m", "daq", "show", str(out)], cwd=ROOT, capture_output=True,
+                           text=True, timeout=60)
+    assert shown.returncode == 0 and re.search(rf"samples\s+{first + n} rows", shown.stdout), shown.stdout
+    rain = subprocess.run([sys.executable, "-m", "daq", "rainflow", str(out), "--bin-kn", "1"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=60)
+    assert rain.returncode == 0, rain.stderr
+    widest = rain.stdout.strip().splitlines()[-1].split()
+    assert widest[0].startswith("59.000-") or widest[0].startswith("60.000-"), rain.stdout  # 2 x 30 kN
 
 
 def test_a_fault_on_the_bus_ends_as_it_does_in_process(bus):
@@ -177,7 +215,8 @@ def _children_of(pid: int) -> list[int]:
 def _our_processes() -> set[int]:
     out = subprocess.run(["ps", "-eo", "pid=,args="], capture_output=True, text=True).stdout
     rows = [line.split(None, 1) for line in out.splitlines() if line.strip()]
-    return {int(p) for p, *args in rows if args and ("firmware_py --bus" in args[0] or "plant_sim serve" in args[0])}
+    return {int(p) for p, *args in rows if args and ("firmware_py --bus" in args[0] or "plant_sim serve" in args[0]
+                                                     or "daq record" in args[0])}
 
 
 def _assert_none_left(before: set[int], timeout: float = 20.0) -> None:
@@ -235,12 +274,12 @@ def test_an_interrupted_run_stops_every_process():
     _assert_none_left(before)
 
 
-def test_kill_9_of_the_runner_ends_its_children_too():
+def test_kill_9_of_the_runner_ends_its_children_too(tmp_path):
     """The children end themselves when the runner dies without cleaning up (PR_SET_PDEATHSIG)."""
     before = _our_processes()
-    proc = _runner("pi-sine", "--duration", "60", "--mode", "realtime")
+    proc = _runner("pi-sine", "--duration", "60", "--mode", "realtime", "--record", str(tmp_path / "r.h5"))
     try:
-        kids = _wait_for_children(proc, ["plant_sim serve", "firmware_py"])
+        kids = _wait_for_children(proc, ["plant_sim serve", "firmware_py", "daq record"])
         proc.kill()
         proc.wait(20)
         deadline = time.monotonic() + 20

@@ -90,3 +90,25 @@ def test_the_wheel_with_only_the_firmware_extra_runs_the_firmware_against_a_plan
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(pytest.main([__file__, "-v"]))
+
+
+_DAQ_BLOCKED = textwrap.dedent('''
+    import importlib, importlib.abc, pkgutil, sys
+    BLOCKED = {"hil", "plant_sim", "scipy", "control", "matplotlib", "can_remote", "canmatrix"}
+    class Blocker(importlib.abc.MetaPathFinder):
+        def find_spec(self, name, path=None, target=None):
+            if name.partition(".")[0] in BLOCKED:
+                raise ImportError(f"{name} is blocked: the data acquisition must not need it")
+    sys.meta_path.insert(0, Blocker())
+    import daq
+    for module in pkgutil.iter_modules(daq.__path__):
+        importlib.import_module(f"daq.{module.name}")
+    print("ok")
+''')
+
+
+def test_the_data_acquisition_needs_neither_hil_nor_plant_sim_nor_the_analysis_libraries():
+    """daq/ runs on the rig's bench PC beside the deployed firmware (extra `daq`)."""
+    result = subprocess.run([sys.executable, "-c", _DAQ_BLOCKED], capture_output=True, text=True, cwd=ROOT,
+                            timeout=60)
+    assert result.returncode == 0 and result.stdout.strip() == "ok", result.stderr

@@ -1,0 +1,126 @@
+"""From the bus's frames to the rows of a recording (daq/channels.py), decoded by the DBC's codec.
+
+A sample's row is made when the ValveCommand echoing its index arrives (the sensors and the
+command that answered them, in one row), or, without one, when the next sample completes (then
+``answered`` is 0 and ``u_v`` NaN). A lockstep plant publishes an unanswered sample again: the
+later publication replaces the earlier, as in the HIL runner's record (hil/bus_log.py).
+
+Frames are decoded with their CRC checked and their alive counters not: the recorder is a
+listener that may join late, and a sample lost on the bus shows as a gap in ``k``. A frame that
+fails is counted (``frame_errors``), never recorded. No clock is read: a row's time is its
+frame's bus timestamp.
+"""
+
+from __future__ import annotations
+
+import math
+
+import can
+
+from dbc import BenchCodec, ControllerStatus, FrameError, SampleAssembler, ValveCommand
+from dbc.frames import ProgramStatus, SampleIndexUnwrapper, SensorForce, SensorHydraulic, SensorMotion, readings_of
+from dbc.vocabulary import BenchState, ProgramState
+from firmware_py.controller_config import ControllerConfig
+from firmware_py.force_loop import feedback_force
+
+_SENSOR_FRAMES = (SensorHydraulic, SensorMotion, SensorForce)
+
+
+class Acquisition:
+    """Turns frames into rows; :meth:`add` returns the ``(table, row)`` pairs a frame completes.
+
+    ``config``: the firmware's controller configuration (the areas and alpha of the feedback
+    force F_L, eq 4.25; its ``feedback`` until a ControllerStatus says which one is active).
+    """
+
+    def __init__(self, config: ControllerConfig, codec: BenchCodec | None = None):
+        self.codec = BenchCodec() if codec is None else codec
+        self._feedback_config = {name: config.with_changes(feedback=name) for name in ("pressure", "cell")}
+        self.feedback = config.feedback
+        self._assembler = SampleAssembler()
+        self._unwrap_sample = SampleIndexUnwrapper()
+        self._pending = None  # (k, t, sample) of the newest sample not yet in a row
+        self._last_row_k: int | None = None
+        self.newest_k = -1
+        self.state: str | None = None
+        self.fault_code = 0
+        self.frames = 0
+        self.frame_errors = 0
+        self.unanswered = 0
+        self.repeats = 0
+
+    def add(self, msg: can.Message) -> list[tuple[str, tuple]]:
+        self.frames += 1
+        try:
+            frame = self.codec.decode(msg, check_counter=False)
+        except FrameError:
+            self.frame_errors += 1
+            return []
+        t = msg.timestamp
+        if isinstance(frame, _SENSOR_FRAMES):
+            return self._sensor(frame, t)
+        if isinstance(frame, ValveCommand):
+            return self._command(frame)
+        if isinstance(frame, ControllerStatus):
+            return self._status(frame, t)
+        if isinstance(frame, ProgramStatus):
+            return [("program", (t, ProgramState[frame.state.upper()], frame.program_id, frame.cycles,
+                                 frame.time_left_s))]
+        return []
+
+    def finish(self) -> list[tuple[str, tuple]]:
+        """The rows still held (the last sample, unanswered): at the end of a recording."""
+        rows = []
+        if self._pending is not None:
+            rows.append(self._sample_row(None))
+        return rows
+
+    def _sensor(self, frame, t: float) -> list[tuple[str, tuple]]:
+        try:
+            sample = self._assembler.add(frame)
+        except FrameError:
+            self.frame_errors += 1
+            return []
+        if sample is None:
+            return []
+        k = self._unwrap_sample(sample.sample_index)
+        self.newest_k = max(self.newest_k, k)
+        rows = []
+        if self._pending is not None:
+            if self._pending[0] == k:  # published again before its answer: the later one counts
+                self.repeats += 1
+                self._pending = (k, t, sample)
+                return rows
+            rows.append(self._sample_row(None))
+        if self._last_row_k is not None and k <= self._last_row_k:
+            self.repeats += 1  # a sample already recorded, published again
+            return rows
+        self._pending = (k, t, sample)
+        return rows
+
+    def _command(self, command: ValveCommand) -> list[tuple[str, tuple]]:
+        if self._pending is None or (self._pending[0] - command.sample_index) % (1 << 16) != 0:
+            return []  # answers a sample already recorded (or one not seen)
+        return [self._sample_row(command)]
+
+    def _sample_row(self, command: ValveCommand | None) -> tuple[str, tuple]:
+        k, t, sample = self._pending
+        self._pending = None
+        self._last_row_k = k
+        f = feedback_force(sample, self._feedback_config[self.feedback])
+        if command is None:
+            self.unanswered += 1
+            tail = (math.nan, 0, 0)
+        else:
+            tail = (command.u_v, int(command.enable), 1)
+        return "samples", (k, t, *readings_of(sample), f, *tail)
+
+    def _status(self, status: ControllerStatus, t: float) -> list[tuple[str, tuple]]:
+        self.feedback = status.feedback
+        state = BenchState[status.state.upper()]
+        rows = [("status", (t, self.newest_k, status.f_ref, status.error, state, status.fault_code,
+                            int(status.saturated)))]
+        if status.state != self.state or status.fault_code != self.fault_code:
+            rows.append(("events", (t, self.newest_k, state, status.fault_code)))
+            self.state, self.fault_code = status.state, status.fault_code
+        return rows
