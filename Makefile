@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed-from-pyproject
 
 help:
 	@echo "make run    - set up .venv if needed, then the main job"
-	@echo "make test   - set up .venv if needed, then the test suite"
+	@echo "make test   - set up .venv (and the console's browser test tools) if needed, then the test suite"
 	@echo "make bench  - speed benchmarks (plant, control step)"
 	@echo "make vcan   - create and bring up vcan0 (root, a kernel with the vcan module)"
 	@echo "make test-vcan - the SocketCAN tests: natively if vcan0 works, else in a QEMU VM"
@@ -21,12 +21,34 @@ $(STAMP): pyproject.toml
 
 # The main job: firmware and plant as processes on the CAN bus (vcan0 if up, else the fallback
 # bus), lockstep, the default scenario; the metrics land in out/.
-run: $(STAMP)
+run: $(STAMP) console-deps
 	@mkdir -p out
 	$(PY) -m hil run --bus auto --mode lockstep --json out/run.json --log out/run.log --png out/run.png
 
-test: $(STAMP)
+test: $(STAMP) console-deps browser-deps
 	$(PY) -m pytest
+
+# The console's browser library (uPlot), from the npm registry into hil/console/static/node_modules
+# (not committed). Without npm the console's page has no scope and its browser test skips, saying so.
+CONSOLE_STAMP := hil/console/static/node_modules/.installed-from-package-json
+.PHONY: console-deps browser-deps
+console-deps: $(CONSOLE_STAMP)
+$(CONSOLE_STAMP): hil/console/static/package.json
+	@if command -v npm >/dev/null; then \
+	  cd hil/console/static && npm install --no-audit --no-fund --loglevel=error && touch $(CURDIR)/$@; \
+	else echo "npm not found: the console's scope library (uplot) is not installed; its browser test will skip"; fi
+
+# Headless Chromium and its driver for the console's browser test (Debian's packages; root and
+# apt-get needed, else the test skips with the reason).
+browser-deps:
+	@if command -v chromium >/dev/null && command -v chromedriver >/dev/null; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	  echo "installing chromium and chromium-driver (apt) for the console's browser test"; \
+	  { DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null 2>&1 \
+	    || { apt-get update -qq >/dev/null 2>&1 && \
+	         DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null; }; } \
+	    || echo "apt-get could not install chromium: the browser test will skip"; \
+	else echo "chromium/chromedriver not installed (needs root and apt-get): the browser test will skip"; fi
 
 bench: $(STAMP)
 	$(PY) -m benchmarks

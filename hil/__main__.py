@@ -19,6 +19,7 @@ SUBCOMMANDS = {
     "busload": ("hil.busload", "CAN bus load of the DBC at the loop rate"),
     "faults": ("hil.faults_command", "the fault campaign: every fault, several moments, each law"),
     "fuzz": ("hil.fuzz_command", "fuzz the firmware's frame handler and the valve driver"),
+    "console": ("hil.console_command", "the operator's console in the browser (--sim: with a simulated bench)"),
 }
 
 

@@ -270,16 +270,48 @@ def _is_older(index: int, than: int) -> bool:
 
 
 class _PlantNode:
-    def __init__(self, bus: can.BusABC, io: BenchIO, *, samples: int | None, log=sys.stderr):
+    """``fault_inbox``: a file of faults (one ``NAME[:PARAMS]`` per line, as ``--fault`` without
+    the time) that SIGUSR1 injects from the next period on: the console's fault button in a
+    simulated bench. The plant step stays deterministic: a fault is an input, taken between periods."""
+
+    def __init__(self, bus: can.BusABC, io: BenchIO, *, samples: int | None, log=sys.stderr,
+                 fault_inbox: str | None = None):
         self.bus, self.io, self.samples, self.log = bus, io, samples, log
+        self.fault_inbox = fault_inbox
         self._stop = False
+        self._inbox_signalled = False
 
     def request_stop(self, *_args) -> None:
         self._stop = True
 
+    def _signal_inbox(self, *_args) -> None:
+        self._inbox_signalled = True
+
     def _install_signals(self) -> None:
         signal.signal(signal.SIGTERM, self.request_stop)
         signal.signal(signal.SIGINT, self.request_stop)
+        if self.fault_inbox is not None:
+            signal.signal(signal.SIGUSR1, self._signal_inbox)
+
+    def _take_inbox(self) -> None:
+        """The inbox's faults from period k on, added to the schedule (a bad line is reported, not run)."""
+        from plant_sim.faults import FaultSchedule, FaultScheduleError
+
+        self._inbox_signalled = False
+        io = self.io
+        now_s = io.k * io.plant.dt
+        try:
+            with open(self.fault_inbox, encoding="utf-8") as inbox:
+                lines = [line.strip() for line in inbox if line.strip()]
+            kinds = [line.partition(":") for line in lines]
+            added = FaultSchedule.from_cli([f"{kind}@{now_s!r}{sep}{params}" for kind, sep, params in kinds])
+            old = io.faults.schedule.faults if io.faults is not None else ()
+            io.faults = FaultInjector(FaultSchedule(tuple(old) + tuple(added.faults)), dt=io.plant.dt,
+                                      seed=io.faults.seed if io.faults is not None else 0)
+        except (OSError, FaultScheduleError) as exc:
+            print(f"plant: fault inbox {self.fault_inbox}: {exc}", file=self.log)
+            return
+        print(f"plant: injected at {now_s:.3f} s: {', '.join(lines)}", file=self.log)
 
     def _send(self, messages: list[can.Message]) -> float:
         for msg in messages:
@@ -287,6 +319,8 @@ class _PlantNode:
         return time.monotonic()
 
     def _more(self) -> bool:
+        if self._inbox_signalled:
+            self._take_inbox()
         return not self._stop and (self.samples is None or self.io.k < self.samples)
 
     def _finish(self, start: float) -> PlantNodeStats:
@@ -300,8 +334,8 @@ class LockstepPlantNode(_PlantNode):
     """One period per answered sample: deterministic whatever the timing."""
 
     def __init__(self, bus: can.BusABC, io: BenchIO, *, samples: int | None, resend_s: float = 1.0,
-                 give_up_s: float = 60.0, log=sys.stderr):
-        super().__init__(bus, io, samples=samples, log=log)
+                 give_up_s: float = 60.0, log=sys.stderr, fault_inbox: str | None = None):
+        super().__init__(bus, io, samples=samples, log=log, fault_inbox=fault_inbox)
         self.resend_s, self.give_up_s = resend_s, give_up_s
 
     def run(self) -> PlantNodeStats:
@@ -376,8 +410,8 @@ class RealtimePlantNode(_PlantNode):
     bus's wait up to the deadline)."""
 
     def __init__(self, bus: can.BusABC, io: BenchIO, *, samples: int | None, log=sys.stderr,
-                 hot_margin_s: float = HOT_MARGIN_S):
-        super().__init__(bus, io, samples=samples, log=log)
+                 hot_margin_s: float = HOT_MARGIN_S, fault_inbox: str | None = None):
+        super().__init__(bus, io, samples=samples, log=log, fault_inbox=fault_inbox)
         self.hot_margin_s = max(0.0, hot_margin_s)
 
     def run(self) -> PlantNodeStats:

@@ -163,8 +163,12 @@ def _serve_command(args: argparse.Namespace) -> int:
         report = realtime_setup(priority=args.priority, cpu=args.cpu)
         io.stats.realtime = str(report)
         print(f"plant: {report}", file=sys.stderr)
-    node = (RealtimePlantNode(bus, io, samples=args.samples, hot_margin_s=args.hot_margin_us * 1e-6) if realtime
-            else LockstepPlantNode(bus, io, samples=args.samples))
+    if args.fault_inbox and profile is not None:
+        print("error: --fault-inbox: the bench DBC's plant only (not with --profile)", file=sys.stderr)
+        return 2
+    node = (RealtimePlantNode(bus, io, samples=args.samples, hot_margin_s=args.hot_margin_us * 1e-6,
+                              fault_inbox=args.fault_inbox) if realtime
+            else LockstepPlantNode(bus, io, samples=args.samples, fault_inbox=args.fault_inbox))
     try:
         with no_gc_pauses():
             stats = node.run()
@@ -212,6 +216,8 @@ def build_parser() -> argparse.ArgumentParser:
                             "sensor_offset@1:sensor=p_a,offset_bar=30; repeatable")
     serve.add_argument("--fault-file", help="a fault schedule (TOML, [[fault]] tables)")
     serve.add_argument("--seed", type=int, default=0, help="seed of the faults' noise and corruption")
+    serve.add_argument("--fault-inbox", metavar="FILE", help="on SIGUSR1, inject the faults of FILE (one "
+                                                             "NAME[:PARAMS] per line) from the next period on")
     serve.add_argument("--profile", help="the rig's I/O profile (TOML, profiles/): speak its DBC's frames")
     serve.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority in real time (1..99)")
     serve.add_argument("--cpu", type=int, help="pin the plant to this CPU (real time)")

@@ -1,0 +1,114 @@
+"""The operator console's cost, and its effect on the loop: with no browser, then with one.
+
+``python -m hil console --sim`` (lockstep: the simulated bench runs as fast as the machine lets
+it, so the pace of its samples is the loop's measure here), the seed sine playing under the ff
+law; then, side by side in this run, WINDOW_S seconds with no browser attached and WINDOW_S
+seconds with headless Chromium showing the page: the console's CPU use (its own process), the
+samples per second of wall time, and the firmware's per-sample processing time (LoopTiming).
+Real time is not measured here: on this project's 2-core VM a real-time HIL run does not hold
+its loop even without a console (make bench, bench_hil); the lockstep pace is the fair measure.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+WINDOW_S = 15.0
+
+
+def _stats(url: str) -> dict:
+    with urllib.request.urlopen(url + "stats", timeout=10) as response:
+        return json.loads(response.read())
+
+
+async def _drive(url: str) -> None:
+    from aiohttp import ClientSession
+
+    async with ClientSession() as session:
+        async with session.ws_connect(url.replace("http", "ws") + "ws") as ws:
+            await ws.receive()  # hello
+            for action in ({"action": "law", "law": "ff"}, {"action": "power", "level": "high"}):
+                await ws.send_str(json.dumps(action))
+            deadline = time.monotonic() + 60
+            state = ""
+            while time.monotonic() < deadline:
+                view = json.loads((await ws.receive()).data).get("view", {})
+                state = view.get("state", "")
+                if (view.get("supply_bar") or 0.0) > 240.0 and not view["requests"]["enable"]:
+                    await ws.send_str(json.dumps({"action": "enable"}))
+                if state == "hold":
+                    await ws.send_str(json.dumps({"action": "start", "program_id": 1}))
+                if state == "active":
+                    return
+            raise RuntimeError(f"the simulated bench did not become active (state {state!r})")
+
+
+def _window(url: str) -> dict:
+    a = _stats(url)
+    time.sleep(WINDOW_S)
+    b = _stats(url)
+    wall = b["wall_s"] - a["wall_s"]
+    return {"cpu_percent": 100 * (b["cpu_s"] - a["cpu_s"]) / wall, "samples_per_s": (b["samples"] - a["samples"]) / wall,
+            "updates_per_s": (b["updates_sent"] - a["updates_sent"]) / wall, "timing": b["firmware_timing"],
+            "rss_mb": b["max_rss_mb"]}
+
+
+def _browser(url: str):
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = shutil.which("chromium")
+    for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--window-size=1400,1300"):
+        options.add_argument(arg)
+    driver = webdriver.Chrome(service=Service(shutil.which("chromedriver")), options=options)
+    driver.get(url)
+    return driver
+
+
+def main() -> None:
+    if not (shutil.which("chromium") and shutil.which("chromedriver")):
+        print("skipped: chromium and chromedriver are not installed (make test installs them)")
+        return
+    print(f"load average {os.getloadavg()[0]:.2f} (1 min) on {os.cpu_count()} CPUs")
+    proc = subprocess.Popen([sys.executable, "-m", "hil", "console", "--sim", "--port", "0"], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    driver = None
+    try:
+        url = None
+        while url is None:
+            line = proc.stdout.readline()
+            if not line:
+                raise RuntimeError("the console did not start")
+            found = re.search(r"http://127\.0\.0\.1:\d+/", line)
+            url = found.group(0) if found else None
+        asyncio.run(_drive(url))
+        time.sleep(2.0)
+        alone = _window(url)
+        driver = _browser(url)
+        time.sleep(2.0)
+        watched = _window(url)
+    finally:
+        if driver is not None:
+            driver.quit()
+        proc.terminate()
+        proc.wait(timeout=20)
+    print(f"console --sim, lockstep, seed sine under ff; {WINDOW_S:g} s each, side by side")
+    print(f"{'':22s} {'console CPU':>12s} {'samples/s':>10s} {'updates/s':>10s} {'fw p99 µs':>10s} {'fw max µs':>10s}")
+    for name, w in (("no browser", alone), ("headless Chromium", watched)):
+        t = w["timing"] or {}
+        print(f"{name:22s} {w['cpu_percent']:11.1f}% {w['samples_per_s']:10.0f} {w['updates_per_s']:10.1f} "
+              f"{t.get('p99_us', '-'):>10} {t.get('max_us', '-'):>10}")
+    print(f"loop pace with a browser / without: {watched['samples_per_s'] / alone['samples_per_s']:.2f}x; console "
+          f"resident {watched['rss_mb']:.0f} MB")
+    print(f"load average at the end {os.getloadavg()[0]:.2f}")

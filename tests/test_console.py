@@ -1,0 +1,147 @@
+"""The operator console's station model (hil/console/station.py) and its command line; the page
+itself is driven in a browser by tests/test_console_browser.py."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from daq.channels import TABLES
+from dbc.frames import SupervisorStatus
+from dbc.vocabulary import BenchState, FaultCode
+from hil.console.station import RESET_PULSE_FRAMES, ConsoleRequestError, Meter, ScopeBuckets, Station
+
+ROOT = Path(__file__).resolve().parent.parent
+NAMES = [c.name for c in TABLES["samples"]]
+
+
+def station() -> Station:
+    return Station(law="comp1", programs={1: "seed sine", 2: "seed steps"})
+
+
+def status_row(state: BenchState, fault: int = 0) -> tuple:
+    return (0.0, 10, 0.0, 0.0, int(state), fault, 0)
+
+
+def sample_row(k: int, f: float, **values) -> tuple:
+    row = dict.fromkeys(NAMES, 0.0) | {"k": k, "t": k * 1e-3, "f_feedback": f} | values
+    return tuple(row[n] for n in NAMES)
+
+
+def test_nothing_moves_until_the_operator_asks_power_then_enable_holds_then_start_plays_the_program():
+    s = station()
+    command, _ = s.frames()
+    assert (command.enable, command.hydraulic_request) == (False, "off")
+    s.request("power", level="high")
+    s.request("enable")
+    command, _ = s.frames()
+    assert command.enable and command.hold and command.hydraulic_request == "high"
+    s.request("start", program_id=2)
+    command, _ = s.frames()
+    assert command.enable and not command.hold
+    assert (command.reference_mode, command.scenario_id, command.law) == ("scenario", 2, "comp1")
+
+
+def test_refused_requests_say_why_and_change_nothing():
+    s = station()
+    with pytest.raises(ConsoleRequestError, match="enable the loop first"):
+        s.request("start", program_id=1)
+    s.request("enable")
+    with pytest.raises(ConsoleRequestError, match="no test program 9"):
+        s.request("start", program_id=9)
+    with pytest.raises(ConsoleRequestError, match="before Enable"):
+        s.request("law", law="ff")
+    with pytest.raises(ConsoleRequestError, match="set-up mode"):
+        s.request("setpoint", kn=10.0)
+    with pytest.raises(ConsoleRequestError, match="power level"):
+        s.request("power", level="max")
+    assert s.frames()[0].hold and s.law == "comp1"
+
+
+def test_a_manual_set_point_needs_set_up_mode_entered_from_a_hold():
+    s = station()
+    s.request("enable")
+    s.request("start", program_id=1)
+    with pytest.raises(ConsoleRequestError, match="hold the test first"):
+        s.request("setup_mode", on=True)
+    s.request("hold")
+    s.request("setup_mode", on=True)
+    s.request("setpoint", kn=12.5)
+    command, reference = s.frames()
+    assert command.reference_mode == "hold" and not command.hold and reference.offset == 12.5e3
+    with pytest.raises(ConsoleRequestError, match="150 kN"):
+        s.request("setpoint", kn=200.0)
+
+
+def test_reset_is_offered_only_for_a_latched_fault_whose_cause_is_gone_and_asks_for_a_new_enable():
+    s = station()
+    s.request("enable")
+    with pytest.raises(ConsoleRequestError):
+        s.request("reset")  # nothing latched
+    s.take_row("status", status_row(BenchState.FAULT_DISABLED, FaultCode.SPECIMEN_BREAK))
+    s.take_frame(SupervisorStatus(hydraulic_state="off", active_detectors=1 << (FaultCode.SPECIMEN_BREAK - 32)))
+    assert not s.reset_allowed() and s.view()["active_detectors"] == ["specimen_break"]
+    assert s.view()["first_out"] == "specimen_break" and s.view()["fault_latched"]
+    s.take_frame(SupervisorStatus(hydraulic_state="off"))
+    assert s.reset_allowed()
+    s.request("reset")
+    pulses = [s.frames()[0] for _ in range(RESET_PULSE_FRAMES + 1)]
+    assert [c.reset_fault for c in pulses] == [True] * RESET_PULSE_FRAMES + [False]
+    assert not pulses[-1].enable  # the firmware wants a fresh Enable edge after a reset
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(-1e6, 1e6), min_size=1, max_size=200))
+def test_a_scope_bucket_is_the_envelope_of_every_sample_since_the_last_update(values):
+    buckets = ScopeBuckets()
+    for i, x in enumerate(values):
+        buckets.add(i * 1e-3, {"f": x})
+    b = buckets.take()
+    assert (b["min"]["f"], b["max"]["f"]) == (min(values), max(values))
+    assert (b["t0"], b["t1"]) == (0.0, (len(values) - 1) * 1e-3)
+    assert buckets.take() is None
+
+
+@settings(max_examples=30, deadline=None)
+@given(amplitude=st.floats(5e3, 100e3), mean=st.floats(-30e3, 30e3), freq=st.floats(0.5, 5.0))
+def test_the_amplitude_meter_reads_a_sines_amplitude_and_mean(amplitude, mean, freq):
+    meter = Meter("f_feedback")
+    k = np.arange(int(4 / freq / 1e-3))
+    for i, x in zip(k, mean + amplitude * np.sin(2 * np.pi * freq * k * 1e-3)):
+        meter.add(float(x), int(i), i * 1e-3)
+    view = meter.view()
+    tolerance = amplitude * (1 - math.cos(math.pi * freq * 1e-3)) + 1e-6
+    assert abs(view["amplitude"] - amplitude) <= tolerance and abs(view["mean"] - mean) <= tolerance
+    assert view["max"] == pytest.approx(mean + amplitude, abs=tolerance) and view["cycles"] >= 2
+    meter.reset()
+    assert math.isnan(meter.view()["current"]) and meter.view()["amplitude"] is None
+
+
+def test_the_scope_and_meter_take_samples_from_the_recorders_rows():
+    s = station()
+    s.take_row("status", (0.0, 0, 20e3, 100.0, int(BenchState.ACTIVE), 0, 0))
+    for k in range(5):
+        s.take_row("samples", sample_row(k, 1000.0 * k, p_a=1e5 * k))
+    b = s.scope.take()
+    assert (b["min"]["f_feedback"], b["max"]["f_feedback"]) == (0.0, 4000.0)
+    assert b["max"]["p_a"] == 4e5 and b["max"]["f_ref"] == 20e3
+    assert s.view()["meter"]["current"] == 4000.0 and s.view()["state"] == "active"
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--fault", "specimen_break@1"], "--fault needs --sim"),
+    (["--port", "70000"], "--port"),
+    (["--sim", "--fault", "no_such_fault@1"], "no_such_fault"),
+    (["--bus", "remote:10.0.0.1:54701"], "loopback"),
+])
+def test_the_console_refuses_bad_arguments_in_one_line_with_status_2(args, says):
+    result = subprocess.run([sys.executable, "-m", "hil", "console", *args], cwd=ROOT, capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 2 and says in result.stderr and "Traceback" not in result.stderr, result.stderr
