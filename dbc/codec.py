@@ -143,6 +143,7 @@ LAYOUTS = {
         ("cycles", "ReferenceCycles", SI),
         ("ramp_time", "ReferenceRampTime", SI),
         ("stop_program", "ProgramStop", BOOL),
+        ("program_parameters", "ProgramParameters", BOOL),
     )),
     BenchReference: ("BenchReference", (
         ("amplitude", "ReferenceAmplitude", SI),

@@ -199,6 +199,7 @@ class BenchCommand:
     cycles: float = 0.0  # periods of a sine; 0 = endless
     ramp_time: float = 0.0  # ramp-in of a sine, duration of a ramp [s]
     stop_program: bool = False  # while ACTIVE: taper the reference to 0 N (and back in when cleared)
+    program_parameters: bool = False  # mode scenario: BenchReference sets the program's [parameters] at its start
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)

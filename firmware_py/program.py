@@ -442,8 +442,13 @@ class ProgramLibrary:
     def source(self, program_id: int) -> ProgramSource | None:
         return self._sources.get(program_id)
 
-    def program(self, program_id: int, *, dt: float) -> Program | None:
-        """The program of this id at control period ``dt`` (compiled once), or None."""
+    def program(self, program_id: int, *, dt: float, overrides: dict[str, float] | None = None) -> Program | None:
+        """The program of this id at control period ``dt`` (compiled once), or None. ``overrides``
+        (SI, by parameter name, as :func:`load_program`): compiled afresh each time (not kept:
+        an operator may set any values); ProgramFileError names a value its keys refuse."""
+        if overrides:
+            source = self._sources.get(program_id)
+            return None if source is None else compile_program(source, dt=dt, overrides=overrides)
         key = (program_id, dt)
         if key not in self._compiled:
             source = self._sources.get(program_id)

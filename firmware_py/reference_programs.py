@@ -49,11 +49,16 @@ class ReferenceSelectionError(ValueError):
 
 def reference_from_bench(mode: str, *, amplitude: float, frequency: float, offset: float,
                          cycles: float, ramp_time: float, scenario_id: int, dt: float,
-                         programs: ProgramLibrary | None = None) -> Reference | Program:
+                         programs: ProgramLibrary | None = None, program_parameters: bool = False
+                         ) -> Reference | Program:
     """The reference the bench PC asks for (SI; the BenchCommand/BenchReference fields); for mode
-    "scenario" the test program of that id from ``programs`` (with its own parameters)."""
+    "scenario" the test program of that id from ``programs``, with its own parameters, or, with
+    ``program_parameters``, with ``amplitude``, ``frequency`` and ``offset`` as the parameters of
+    those names (those it declares)."""
     if mode == "scenario":
-        program = None if programs is None else programs.program(scenario_id, dt=dt)
+        overrides = ({"amplitude": amplitude, "frequency": frequency, "offset": offset} if program_parameters
+                     else None)
+        program = None if programs is None else programs.program(scenario_id, dt=dt, overrides=overrides)
         if program is None:
             loaded = ", ".join(map(str, programs.ids)) if programs is not None and programs.ids else "none"
             raise ReferenceSelectionError(f"no test program {scenario_id} is loaded (loaded: {loaded})")

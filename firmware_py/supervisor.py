@@ -455,8 +455,9 @@ class Supervisor:
         """HOLD -> ACTIVE: the same selection goes on where it was held (a block end's pause is
         resumed); another one starts bumplessly from the force held."""
         cmd, ref = self._request_cmd, self.bench_reference
-        selection = (cmd.reference_mode, cmd.scenario_id, cmd.cycles, cmd.ramp_time) + (
-            () if cmd.reference_mode == "scenario" else (ref.amplitude, ref.frequency, ref.offset))
+        selection = (cmd.reference_mode, cmd.scenario_id, cmd.cycles, cmd.ramp_time, cmd.program_parameters) + (
+            () if cmd.reference_mode == "scenario" and not cmd.program_parameters
+            else (ref.amplitude, ref.frequency, ref.offset))
         goes_on = (self.runner is not None and self.runner.resumable and selection == self._selection
                    and not self.position_hold)
         program = None
@@ -465,7 +466,7 @@ class Supervisor:
                 program = reference_from_bench(
                     cmd.reference_mode, amplitude=ref.amplitude, frequency=ref.frequency, offset=ref.offset,
                     cycles=cmd.cycles, ramp_time=cmd.ramp_time, scenario_id=cmd.scenario_id, dt=self.config.dt,
-                    programs=self.programs)
+                    programs=self.programs, program_parameters=cmd.program_parameters)
             except (ValueError, ReferenceSelectionError) as exc:
                 self._refuse(Request.ACTIVATE, RefusalReason.CONFIG, str(exc))
                 self._blocked = self._requested

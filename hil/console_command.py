@@ -60,9 +60,10 @@ def run(args: argparse.Namespace) -> int:
         return _fail("--fault needs --sim (the plant injects it)")
     if not 0 <= args.port <= 65535:
         return _fail(f"--port {args.port}: 0..65535")
-    programs = {pid: library.program(pid, dt=config.dt).name for pid in library.ids}
-    station = Station(law=config.law, switch=config.switch, feedback=config.feedback, programs=programs,
-                      dt=config.dt)
+    compiled = {pid: library.program(pid, dt=config.dt) for pid in library.ids}
+    station = Station(law=config.law, switch=config.switch, feedback=config.feedback,
+                      programs={pid: p.name for pid, p in compiled.items()},
+                      parameters={pid: dict(p.parameters) for pid, p in compiled.items()}, dt=config.dt)
     lock = threading.Lock()
     with ProcessGroup() as children:
         resolved = write_resolved_config(config, children.path("controller.json"))

@@ -145,3 +145,18 @@ def test_the_console_refuses_bad_arguments_in_one_line_with_status_2(args, says)
     result = subprocess.run([sys.executable, "-m", "hil", "console", *args], cwd=ROOT, capture_output=True, text=True,
                             timeout=60)
     assert result.returncode == 2 and says in result.stderr and "Traceback" not in result.stderr, result.stderr
+
+
+def test_a_program_started_with_the_operators_parameters_sends_them_in_si_and_flags_them():
+    s = Station(law="ff", programs={1: "seed sine"},
+                parameters={1: {"amplitude": 30e3, "frequency": 1.0, "offset": 0.0}})
+    s.request("enable")
+    s.request("start", program_id=1)
+    command, reference = s.frames()
+    assert not command.program_parameters  # the file's own values
+    s.request("start", program_id=1, parameters={"amplitude": 20.0, "frequency": 2.0})
+    command, reference = s.frames()
+    assert command.program_parameters and command.scenario_id == 1
+    assert (reference.amplitude, reference.frequency, reference.offset) == (20e3, 2.0, 0.0)
+    with pytest.raises(ConsoleRequestError, match="no parameter 'mean'"):
+        s.request("start", program_id=1, parameters={"mean": 3.0})

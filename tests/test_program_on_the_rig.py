@@ -157,3 +157,37 @@ def test_a_broken_or_clashing_program_file_is_refused_naming_it_with_status_2(tm
     result = _run("-m", "firmware_py", "--bus", "local:never", "--mode", "lockstep",
                   "--programs", str(ROOT / "programs"), "--program", str(clash))
     assert result.returncode == 2 and "key 'id'" in result.stderr and "seed-sine.toml" in result.stderr
+
+
+def _seed_sine_run(reference, n: int):
+    path = ROOT / "programs" / "seed-sine.toml"
+    scenario, problem = with_program(get_scenario("ff-sine"), str(path))
+    assert problem is None
+    config = controller_config_for(scenario)
+    command, _ = bench_frames(scenario, config)
+    command = dataclasses.replace(command, program_parameters=True)
+    return run_in_process(config, load_bench(scenario.bench_file), command=command, reference=reference,
+                          n_samples=n, programs=ProgramLibrary([read_program(path)]))
+
+
+def test_the_bench_pc_sets_a_programs_parameters_when_it_starts_it():
+    """BenchCommand.ProgramParameters = 1: BenchReference's amplitude, frequency and offset are the
+    program's [parameters] (seed-sine.toml: a 20 kN, 2 Hz sine about 5 kN instead of its 30, 1, 0)."""
+    from dbc import BenchReference
+
+    run = _seed_sine_run(BenchReference(amplitude=20e3, frequency=2.0, offset=5e3), 3000)
+    assert run.first_out.name == "NONE"
+    blend = round(1.0 / DT)
+    k = np.arange(blend, 3000)
+    assert np.allclose(run.trace.f_ref[blend:3000], 5e3 + 20e3 * np.sin(2 * np.pi * 2.0 * k * DT), atol=1e-6)
+
+
+def test_parameters_the_program_refuses_refuse_the_start_and_leave_the_loop_holding():
+    from dbc import BenchReference
+    from dbc.vocabulary import BenchState
+
+    run = _seed_sine_run(BenchReference(amplitude=20e3, frequency=0.0, offset=0.0), 1500)
+    assert run.first_out.name == "NONE"
+    assert np.all(run.trace.f_ref[1100:] == run.trace.f_ref[1100])  # never ACTIVE: the force held
+    assert run.states[-1] == BenchState.HOLD and BenchState.ACTIVE not in set(run.states)
+    assert "refused activate: config" in run.log and "frequency" in run.log

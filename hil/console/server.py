@@ -129,6 +129,8 @@ class ConsoleServer:
         with self.lock:
             hello = {"hello": {"signals": list(SCOPE_SIGNALS), "units": UNITS_SHOWN,
                                "programs": {str(k): v for k, v in sorted(self.station.programs.items())},
+                               "parameters": {str(k): {n: x * (1.0 if n == "frequency" else 1e-3) for n, x in v.items()}
+                                              for k, v in self.station.parameters.items()},
                                "update_hz": UPDATE_HZ, "sim_faults": list(SIM_FAULTS) if self.sim_plant else []}}
         await ws.send_str(json.dumps(hello))
         self.sockets.add(ws)

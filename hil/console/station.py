@@ -107,6 +107,7 @@ class Requests:
     hold: bool = True  # enabled and holding until a program starts
     program_id: int = 0
     program_stop: bool = False
+    parameters: dict[str, float] | None = None  # the program's [parameters] the operator set (SI), or its own
     setup_mode: bool = False
     setpoint_n: float = 0.0
     reset_frames: int = 0  # heartbeats still to carry ResetFault
@@ -124,6 +125,7 @@ class Station:
     switch: str = "spool"
     feedback: str = "pressure"
     programs: dict[int, str] = field(default_factory=dict)
+    parameters: dict[int, dict[str, float]] = field(default_factory=dict)  # each program's [parameters], SI
     dt: float = 1e-3
     requests: Requests = field(default_factory=Requests)
     scope: ScopeBuckets = field(default_factory=ScopeBuckets)
@@ -167,6 +169,7 @@ class Station:
                 raise ConsoleRequestError(f"no test program {pid} (loaded: {sorted(self.programs) or 'none'})")
             if not r.enable:
                 raise ConsoleRequestError("enable the loop first")
+            r.parameters = self._parameters(pid, args.get("parameters"))
             r.program_id, r.hold, r.program_stop, r.setup_mode = pid, False, False, False
         elif action == "resume":
             if not r.enable:
@@ -198,6 +201,22 @@ class Station:
             raise ConsoleRequestError(f"unknown action {action!r}")
         self.message = ""
 
+    def _parameters(self, pid: int, given) -> dict[str, float] | None:
+        """The operator's values of the program's [parameters] (kN, Hz on the page; SI here)."""
+        if not given:
+            return None
+        declared = self.parameters.get(pid, {})
+        values = dict(declared)
+        for name, value in dict(given).items():
+            if name not in declared:
+                raise ConsoleRequestError(f"program {pid} has no parameter {name!r} (it has: "
+                                          f"{', '.join(declared) or 'none'})")
+            x = float(value) * (1.0 if name == "frequency" else 1e3)
+            if not math.isfinite(x):
+                raise ConsoleRequestError(f"parameter {name}: a number")
+            values[name] = x
+        return values
+
     def reset_allowed(self) -> bool:
         """A latched fault whose causes are all gone (the page greys Reset out otherwise)."""
         if self.status is None or BenchState(self.status[4]).name not in ("FAULT_DISABLED", "FAULT_HOLD"):
@@ -209,14 +228,19 @@ class Station:
         """The heartbeat's two frames for the requests of the moment (a reset pulse counts down)."""
         r = self.requests
         manual = r.setup_mode and r.program_id == 0
+        params = r.parameters if not manual and r.program_id else None
         command = BenchCommand(enable=r.enable, law=self.law, switch=self.switch, feedback=self.feedback,
                                reference_mode="hold" if manual else "scenario", scenario_id=r.program_id,
                                hold=r.hold or (r.program_id == 0 and not manual), hydraulic_request=r.power,
-                               stop_program=r.program_stop, reset_fault=r.reset_frames > 0)
+                               stop_program=r.program_stop, reset_fault=r.reset_frames > 0,
+                               program_parameters=params is not None)
         if r.reset_frames > 0:
             r.reset_frames -= 1
             if r.reset_frames == 0:
                 r.enable = False  # after a reset the firmware wants a new Enable edge
+        if params is not None:
+            return command, BenchReference(amplitude=params.get("amplitude", 0.0), frequency=params.get("frequency", 1.0),
+                                           offset=params.get("offset", 0.0))
         return command, BenchReference(amplitude=0.0, frequency=1.0, offset=r.setpoint_n if manual else 0.0)
 
     # --- what the bus says ---------------------------------------------------------------------
@@ -281,6 +305,8 @@ class Station:
             "program": {"state": prog.state, "id": prog.program_id, "cycles": prog.cycles,
                         "time_left_s": prog.time_left_s} if prog else None,
             "programs": {str(k): v for k, v in sorted(self.programs.items())},
+            "parameters": None if r.parameters is None else {k: v * (1.0 if k == "frequency" else 1e-3)
+                                                             for k, v in r.parameters.items()},
             "f_ref_kn": self._f_ref / 1e3 if math.isfinite(self._f_ref) else None,
             "meter": self.meter.view(),
             "samples": self.samples,

@@ -51,15 +51,29 @@ function start(h) {
     makePlot();
   }));
   const select = $("program");
+  select.onchange = () => showParameters(select.value);
   select.innerHTML = "";
   for (const [id, name] of Object.entries(h.programs)) {
     const option = document.createElement("option");
     option.value = id; option.textContent = `${id}: ${name}`;
     select.appendChild(option);
   }
+  showParameters(select.value);
   $("sim-panel").hidden = h.sim_faults.length === 0;
   $("sim-fault").innerHTML = h.sim_faults.map((f) => `<option value="${f}">${f}</option>`).join("");
   makePlot();
+}
+
+const PARAMETER_UNITS = {amplitude: "kN", offset: "kN", frequency: "Hz"};
+
+function showParameters(id) {
+  // The program's [parameters] with its own values; what the operator changes is sent at Start.
+  const box = $("parameters");
+  box.innerHTML = "";
+  for (const [name, value] of Object.entries((hello.parameters || {})[id] || {})) {
+    box.insertAdjacentHTML("beforeend", `<label>${name} <input class="parameter" data-name="${name}" ` +
+      `id="parameter-${name}" type="number" step="any" value="${value}" size="6"> ${PARAMETER_UNITS[name]}</label> `);
+  }
 }
 
 function makePlot() {
@@ -165,7 +179,15 @@ document.addEventListener("click", (event) => {
   $("message").textContent = "";
   const msg = {action: b.dataset.action};
   if (b.dataset.level) msg.level = b.dataset.level;
-  if (msg.action === "start") msg.program_id = Number($("program").value);
+  if (msg.action === "start") {
+    msg.program_id = Number($("program").value);
+    const own = (hello.parameters || {})[$("program").value] || {};
+    const set = {};
+    document.querySelectorAll("input.parameter").forEach((box) => {
+      if (Number(box.value) !== own[box.dataset.name]) set[box.dataset.name] = Number(box.value);
+    });
+    if (Object.keys(set).length) msg.parameters = set;
+  }
   send(msg);
 });
 $("law").onchange = (e) => send({action: "law", law: e.target.value});
