@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from dbc import BenchCodec, BenchCommand, ValveCommand
 from dbc.database import load_database
 from dbc.frames import HydraulicCommand
+from dbc.vocabulary import FaultCode
 from firmware_py.frame_io import FirmwareFrames
 from benchio.bench_file import load_bench
 from plant_sim.bus_node import (
@@ -364,3 +365,43 @@ def test_the_lockstep_node_does_not_wait_for_a_sample_the_fault_injector_made_un
     assert held[lost + 1] != held[lost]  # and the next sample's answer moved it again
     assert wire.firmware.sup.first_out == 0 and wire.firmware.state.name == "ACTIVE"
     assert accounted(b)
+
+
+def _run_with_inbox(tmp_path, text: str, at: int, n: int = 400):
+    """The lockstep node against the firmware's handler; SIGUSR1 (this process) at sample ``at``."""
+    import os
+    import signal as signals
+
+    inbox = tmp_path / "inbox.txt"
+    inbox.write_text(text)
+    b = bench_io()
+    advance = b.advance
+
+    def signalling_advance():
+        advance()
+        if b.k == at:
+            os.kill(os.getpid(), signals.SIGUSR1)
+
+    b.advance = signalling_advance
+    wire = Wire(b)
+    log = io.StringIO()
+    node = LockstepPlantNode(wire, b, samples=n, resend_s=1.0, give_up_s=5.0, log=log, fault_inbox=str(inbox))
+    stats = node.run()
+    return b, wire, stats, log.getvalue()
+
+
+def test_sigusr1_injects_the_inboxs_fault_from_the_next_period_on(tmp_path, signal_handlers):  # noqa: F811
+    at = 250
+    b, wire, stats, log = _run_with_inbox(tmp_path, "specimen_break\n", at)
+    assert stats.samples == 400
+    assert [f.kind for f in b.faults.active(at)] == ["specimen_break"] and not b.faults.active(at - 1)
+    assert b.faults.schedule.faults[0].at_s == at * DT
+    assert f"injected at {at * DT:.3f} s: specimen_break" in log
+    assert wire.firmware.sup.first_out == FaultCode.SPECIMEN_BREAK  # and the firmware saw the break
+
+
+def test_a_bad_inbox_line_is_reported_and_injects_nothing(tmp_path, signal_handlers):  # noqa: F811
+    b, wire, stats, log = _run_with_inbox(tmp_path, "no_such_fault\n", 100, n=200)
+    assert stats.samples == 200 and b.faults is None
+    assert "fault inbox" in log and "no_such_fault" in log
+    assert wire.firmware.sup.first_out == 0
