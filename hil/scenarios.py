@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Callable
 
 from firmware_py.controller_config import SEED_FLOW_PI
-from firmware_py.program import DEFAULT_PROGRAMS_DIR, Program, ProgramLibrary, compile_program, read_program
+from firmware_py.program import DEFAULT_PROGRAMS_DIR, Program, ProgramLibrary, read_program
 from firmware_py.program_runner import ProgramReference
 from firmware_py.reference import Reference
 from firmware_py.reference_programs import SEED_SINE_FREQUENCY_HZ, SEED_STEPS_DURATION_S
@@ -38,11 +38,11 @@ class ProgramFile:
         return ProgramReference(dt=dt, program=self.program(dt))
 
     def program(self, dt: float) -> Program:
-        return _compiled(self.path, dt)
+        return _library(self.path).program(self.program_id, dt=dt)
 
     @property
     def program_id(self) -> int:
-        return _source(self.path).id
+        return _library(self.path).ids[0]
 
     @property
     def name(self) -> str:
@@ -50,18 +50,14 @@ class ProgramFile:
 
 
 @functools.lru_cache(maxsize=None)
-def _source(path: str):
-    return read_program(path)
-
-
-@functools.lru_cache(maxsize=None)
-def _compiled(path: str, dt: float) -> Program:
-    return compile_program(_source(path), dt=dt)
+def _library(path: str) -> ProgramLibrary:
+    """The file read and checked once; the library compiles it once per control period."""
+    return ProgramLibrary([read_program(path)])
 
 
 def programs_of(scenario: "Scenario") -> ProgramLibrary:
     """The firmware's test programs for a run of ``scenario``: its program file alone."""
-    return ProgramLibrary([_source(scenario.reference.path)])
+    return _library(scenario.reference.path)
 
 
 SEED_SINE = ProgramFile(str(DEFAULT_PROGRAMS_DIR / "seed-sine.toml"))
