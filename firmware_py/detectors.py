@@ -281,6 +281,7 @@ class FrozenSensor(Detector):
         self._settled_error = spec.settled_error
         regulated = ("f_cell",) if config.feedback == "cell" else ("p_a", "p_b")
         self._regulated = tuple(i for i, name in enumerate(self.WATCHED) if name in regulated)
+        self._is_regulated = tuple(name in regulated for name in self.WATCHED)  # per watched reading
         self._bit = bit(self.code)
         self._readings = attrgetter(*self.WATCHED)
         self._bits = tuple(1 << SENSOR_BITS[name] for name in self.WATCHED)
@@ -303,7 +304,7 @@ class FrozenSensor(Detector):
                    and x.tracking_error <= self._settled_error and all(values[i] == last[i] for i in self._regulated))
         self._f_ref_prev = x.f_ref
         for i, value in enumerate(values):
-            if not moving or invalid & self._bits[i] or value != last[i] or (holding and i in self._regulated):
+            if not moving or invalid & self._bits[i] or value != last[i] or (holding and self._is_regulated[i]):
                 count[i] = 0
             else:
                 count[i] += 1
