@@ -48,8 +48,9 @@ def index_low(frame) -> int:
 
 _FIELDS = {t: tuple(f.name for f in fields(t)) for t in KIND_OF}  # each frame's fields, its sample index first
 _VALUES = {t: attrgetter(*names) for t, names in _FIELDS.items()}
-# The readings of the three frames (hydraulic, motion, force; sample indices left out) in READINGS order.
-_IN_READINGS_ORDER = itemgetter(*(sum((_FIELDS[t][1:] for t in KIND_OF), ()).index(r) for r in READINGS))
+# The readings in READINGS order, picked from the three frames' values one after another (each
+# frame's sample index first, left out): one tuple and one itemgetter per sample.
+_IN_READINGS_ORDER = itemgetter(*(sum((_FIELDS[t] for t in KIND_OF), ()).index(r) for r in READINGS))
 
 
 def _values(frame) -> tuple:
@@ -120,7 +121,7 @@ class SampleAssembler:
             missing = [name for name, part in (("SensorHydraulic", hydraulic), ("SensorMotion", motion))
                        if part is None]
             raise SampleMismatchError("SensorForce", f"sample {k}: no {' and '.join(missing)}")
-        return (k, *_IN_READINGS_ORDER(hydraulic[1:] + motion[1:] + values[1:]))
+        return (k, *_IN_READINGS_ORDER((*hydraulic, *motion, *values)))
 
     def _start(self, kind: int, low: int, values: tuple) -> None:
         self._low = low
