@@ -9,6 +9,9 @@ With a given mean, a signal that starts at or below the mean's band starts cycle
 rise (a sine program from its mean counts its first period); with a found mean the first, partial
 cycle is not counted (the mean is not known before it).
 
+A gap in the samples (``k`` not the previous plus one: frames a listener lost) abandons the open
+cycle: its peak or valley may lie in the gap, so it is not counted (``abandoned`` counts them).
+
 The counter is O(1) in memory and reads no clock: the same samples give the same cycles. Which
 cycles a long test keeps is :func:`is_logged_cycle` (a log 1-2-5 pattern: 19 records for 10^6
 cycles).
@@ -64,6 +67,8 @@ class MeanCrossingCycleCounter:
         self.band = hysteresis if mean is not None else 0.5 * min_range
         self.min_range = min_range
         self.cycles = 0
+        self.abandoned = 0  # open cycles dropped at a gap in the samples
+        self._last_k: int | None = None
         self._side = 0  # -1 below the band, +1 above it, 0 not yet known
         self._open = False  # a cycle has started (an upward crossing was seen)
         self._peak = self._valley = math.nan
@@ -74,6 +79,10 @@ class MeanCrossingCycleCounter:
         """One sample of the force [N] at index ``k`` and time ``t`` [s]; the cycle it closes, if any."""
         if not math.isfinite(force):
             return None  # a reading that is not a number says nothing about the cycle
+        if self._last_k is not None and k != self._last_k + 1:
+            self.abandoned += self._open
+            self._open, self._side = False, 0  # the next rise from below the band starts afresh
+        self._last_k = k
         if force > self._seen_max:
             self._seen_max = force
         if force < self._seen_min:

@@ -316,3 +316,13 @@ def test_show_and_rainflow_refuse_a_file_that_is_not_a_recording(tmp_path):
     for command in ("show", "rainflow"):
         result = _daq(command, str(junk))
         assert result.returncode == 2 and "junk.h5" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_a_gap_in_the_samples_abandons_the_open_cycle_instead_of_counting_a_wrong_one():
+    k, x = _sine(0.0, 30e3, 1.0, 6)
+    keep = (k < 2300) | (k >= 2600)  # 300 samples lost, the valley of period 3 among them
+    counter = MeanCrossingCycleCounter(mean=0.0, hysteresis=600.0)
+    cycles = _count(counter, k[keep], x[keep])
+    assert counter.abandoned == 1
+    assert len(cycles) == 4  # 6 periods: the last one's closing crossing is past the end, one abandoned
+    assert all(abs(c.amplitude - 30e3) < 1.0 for c in cycles)
