@@ -208,3 +208,53 @@ def test_start_from_starts_at_the_measurement_and_ends_on_the_reference(name, f_
         f, f_inner = started.value(k)[0], ref.value(k)[0]
         shift = f_measured - ref.value(0)[0]
         assert min(f_inner, f_inner + shift) - 1e-6 <= f <= max(f_inner, f_inner + shift) + 1e-6
+
+
+# --- the bench PC's selection of a test program (firmware_py/reference_programs.py) -----------------
+
+def _seed_library():
+    from firmware_py.program import DEFAULT_PROGRAMS_DIR, ProgramLibrary, read_program
+
+    return ProgramLibrary([read_program(DEFAULT_PROGRAMS_DIR / "seed-sine.toml"),
+                           read_program(DEFAULT_PROGRAMS_DIR / "seed-steps.toml")])
+
+
+def _selected(program_parameters: bool, *, programs=None, scenario_id: int = 1):
+    from firmware_py.reference_programs import reference_from_bench
+
+    return reference_from_bench("scenario", amplitude=12e3, frequency=4.0, offset=-3e3, cycles=0.0, ramp_time=0.0,
+                                scenario_id=scenario_id, dt=1e-3,
+                                programs=_seed_library() if programs is None else programs,
+                                program_parameters=program_parameters)
+
+
+def test_a_program_selected_with_its_parameters_from_the_bench_pc_plays_them():
+    program = _selected(True)
+    assert program.parameters == {"amplitude": 12e3, "frequency": 4.0, "offset": -3e3}
+    for k in (0, 13, 250, 1234):
+        assert program.value(k)[0] == pytest.approx(-3e3 + 12e3 * math.sin(2 * math.pi * 4.0 * k * 1e-3), abs=1e-6)
+
+
+def test_a_program_selected_without_them_plays_the_files_own():
+    program = _selected(False)
+    assert program.parameters == {"amplitude": 30e3, "frequency": 1.0, "offset": 0.0}
+    assert program.value(250)[0] == pytest.approx(30e3, abs=1e-6)
+
+
+@pytest.mark.parametrize("library, loaded", [("none", "none"), ("empty", "none"), ("seed", "1, 2")])
+def test_a_program_id_not_loaded_is_refused_naming_those_that_are(library, loaded):
+    from firmware_py.program import ProgramLibrary
+    from firmware_py.reference_programs import ReferenceSelectionError, reference_from_bench
+
+    programs = {"none": None, "empty": ProgramLibrary(), "seed": _seed_library()}[library]
+    with pytest.raises(ReferenceSelectionError) as refused:
+        reference_from_bench("scenario", amplitude=0.0, frequency=1.0, offset=0.0, cycles=0.0, ramp_time=0.0,
+                             scenario_id=7, dt=1e-3, programs=programs)
+    assert str(refused.value) == f"no test program 7 is loaded (loaded: {loaded})"
+
+
+def test_a_history_whose_time_goes_back_names_both_times(tmp_path):
+    path = tmp_path / "h.csv"
+    path.write_text("t,f_ref\n0.0,0\n1.0,5\n2.0,6\n1.5,7\n")  # the last time before it, not another
+    with pytest.raises(CsvReferenceError, match=r"h\.csv:5: t must increase strictly \(1\.5 after 2\.0\)"):
+        CsvPlayback(path=path, dt=DT)
