@@ -239,9 +239,15 @@ def _wait_for_children(proc, names, timeout=60.0):
     raise AssertionError(f"the runner did not start {names}")
 
 
+def _interruptible() -> None:
+    """SIGINT at its default in the child, as at a terminal: a shell runs a background job (CI
+    started with `cmd &`) with SIGINT ignored, and Python then installs no KeyboardInterrupt."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _runner(*args):
     return subprocess.Popen([sys.executable, "-m", "hil", "run", *args], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_interruptible)
 
 
 def test_a_dead_child_ends_the_run_non_zero_naming_it_and_leaves_nothing_behind():

@@ -327,8 +327,10 @@ def test_a_crashed_peer_is_dropped_and_its_stale_file_removed_by_the_next_joiner
 def test_can_logger_records_and_can_player_replays(open_bus, bus_dir, tmp_path):
     env = {**os.environ, "LOCALCAN_DIR": str(bus_dir)}
     log = tmp_path / "frames.log"
+    # SIGINT at its default in the logger, as at a terminal (a background job inherits it ignored).
     logger = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "local", "-c", "tools", "-f", str(log)],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         assert "Connected to LocalBus" in logger.stdout.readline()
         sender = open_bus("tools")
