@@ -153,8 +153,8 @@ def _run_processes(scenario: Scenario, spec: BusSpec, mode: str, supply: float, 
                       children, timeout=20.0, what="the recorder to see the firmware's last frame")
             if recorder_child is not None:  # it ends at the same frame and closes its file
                 recorder_child.expected_exit = True
-                try:
-                    children.wait(recorder_child, timeout=30.0)
+                try:  # a listener may be behind by its backlog (an emulated VM: tens of seconds)
+                    children.wait(recorder_child, timeout=30.0 + n_samples * 0.05)
                 except TimeoutError as exc:
                     raise RunError(f"{exc}: {recorder_child.stderr_tail()}") from exc
             return json.loads(Path(stats_path).read_text()), json.loads(Path(fw_stats_path).read_text())
