@@ -25,7 +25,8 @@ UNITS_SHOWN = {"f_ref": ("kN", 1e-3), "f_feedback": ("kN", 1e-3), "f_error": ("k
 _SAMPLE_COLUMNS = {name: column("samples", name) for name in ("k", "f_feedback", "u_v", "x_v", "p_a", "p_b",
                                                               "p_s", "x_p")}
 _P_S = column("samples", "p_s")
-_STATUS_K, _STATUS_REF, _STATUS_ERR = column("status", "k"), column("status", "f_ref"), column("status", "f_error")
+_STATUS_REF, _STATUS_ERR = column("status", "f_ref"), column("status", "f_error")
+_STATUS_STATE, _STATUS_FAULT = column("status", "state"), column("status", "fault_code")
 LAWS = ("pi", "comp1", "comp2", "ff")  # BenchCommand.ControllerLaw, taken at Enable
 RESET_PULSE_FRAMES = 3  # heartbeats that carry ResetFault = 1 (the firmware acts on its rise)
 
@@ -219,7 +220,7 @@ class Station:
 
     def reset_allowed(self) -> bool:
         """A latched fault whose causes are all gone (the page greys Reset out otherwise)."""
-        if self.status is None or BenchState(self.status[4]).name not in ("FAULT_DISABLED", "FAULT_HOLD"):
+        if self.status is None or BenchState(self.status[_STATUS_STATE]).name not in ("FAULT_DISABLED", "FAULT_HOLD"):
             return False
         sup = self.supervisor
         return sup is not None and sup.active_detectors == 0 and sup.invalid_sensors == 0
@@ -259,7 +260,7 @@ class Station:
         elif table == "status":
             self.status = row
             self._f_ref, self._f_error = row[_STATUS_REF], row[_STATUS_ERR]
-            self.first_out = row[5]  # ControllerStatus.FaultCode: the latched first-out cause
+            self.first_out = row[_STATUS_FAULT]  # ControllerStatus.FaultCode: the latched first-out cause
 
     def take_frame(self, frame) -> None:
         if isinstance(frame, SupervisorStatus):
@@ -279,7 +280,7 @@ class Station:
     def view(self) -> dict:
         """The station panel as the page shows it."""
         s, sup, prog, r = self.status, self.supervisor, self.program, self.requests
-        state = BenchState(s[4]).name.lower() if s else "no controller"
+        state = BenchState(s[_STATUS_STATE]).name.lower() if s else "no controller"
         detectors = []
         if sup is not None:
             bits = sup.active_detectors
