@@ -41,6 +41,15 @@ class BusRecord:
         keys = [k for k in self.commands if k in self.sample_time]
         return np.array([self.command_time[k] - self.sample_time[k] for k in keys])
 
+    def longest_gaps_s(self) -> tuple[float, float]:
+        """The longest bus-time gaps between consecutive samples and between consecutive commands
+        [s] (0 with fewer than two): a process the machine stopped for several periods shows here."""
+        def longest(times: dict[int, float]) -> float:
+            t = np.sort(np.fromiter(times.values(), dtype=float))
+            return float(np.diff(t).max()) if t.size > 1 else 0.0
+
+        return longest(self.sample_time), longest(self.command_time)
+
 
 def read_record(messages: list[can.Message], codec: BenchCodec | None = None) -> BusRecord:
     """Decode every recorded frame (E2E CRC checked; counters not, a recorder joins late)."""

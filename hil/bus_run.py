@@ -220,6 +220,7 @@ def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "loc
     loop_ended = trips[0]["sample"] * dt if trips else None
     metrics = compute_metrics(trace, scenario, loop_ended_at_s=loop_ended)
     latencies = record.latencies_s() * 1e3
+    sample_gap_s, command_gap_s = record.longest_gaps_s()
     # A lockstep plant waits for every answer, so it misses no deadline by construction; how many
     # answers took longer than a period is reported beside it (late_answers), in both modes.
     metrics.update(
@@ -235,6 +236,8 @@ def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "loc
         samples=plant_stats["samples"],
         wall_s=round(plant_stats["wall_s"], 3),
         driver_timeouts=int(plant_stats["driver_timeouts"]),
+        plant_overruns=int(plant_stats["overruns"]),
+        longest_gap_ms={"samples": round(sample_gap_s * 1e3, 3), "commands": round(command_gap_s * 1e3, 3)},
         firmware_state=fw_stats["state"],
         first_out=fw_stats["first_out"],
         trips=trips,

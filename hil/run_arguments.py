@@ -121,7 +121,11 @@ def fault_lines(metrics: dict) -> list[str]:
     for trip in metrics.get("trips", []):
         lines.append(f"  FAULT {trip['code']} ({trip['action']}) at sample {trip['sample']}: {trip['detail']}")
     if metrics.get("driver_timeouts"):
-        lines.append(f"  the valve driver's watchdog closed the valve {metrics['driver_timeouts']} time(s)")
+        gaps = metrics.get("longest_gap_ms", {})
+        lines.append(f"  the valve driver's watchdog closed the valve {metrics['driver_timeouts']} time(s); "
+                     f"longest gap on the bus between samples {gaps.get('samples', '?')} ms, between commands "
+                     f"{gaps.get('commands', '?')} ms; periods the plant started late: "
+                     f"{metrics.get('plant_overruns', '?')}")
     for key, reason in metrics.get("omitted", {}).items():
         lines.append(f"  {key} omitted: {reason}")
     return lines

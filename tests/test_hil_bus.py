@@ -124,6 +124,24 @@ def test_a_fault_on_the_bus_ends_as_it_does_in_process(bus):
     assert run_problems(result.metrics) != []  # the same run, not expected to fault, fails
 
 
+def test_a_watchdog_closure_is_reported_with_the_longest_gaps_on_the_bus():
+    """The table says how long the bus went without a sample or a command, and that the run failed."""
+    from hil.bus_log import BusRecord
+    from hil.run_arguments import fault_lines
+
+    record = BusRecord(samples={}, sample_time={0: 0.0, 1: 0.001, 2: 0.0055, 3: 0.0065},
+                       commands={}, command_time={0: 0.0002, 1: 0.0012, 3: 0.0067}, frames=0, loop_bits=0,
+                       other_bits=0, frame_errors=0, repeats=0, first_enabled=0)
+    samples_gap, commands_gap = record.longest_gaps_s()
+    assert samples_gap == pytest.approx(0.0045) and commands_gap == pytest.approx(0.0055)
+    metrics = {"first_out": "none", "driver_timeouts": 1, "plant_overruns": 2,
+               "longest_gap_ms": {"samples": 4.5, "commands": 5.5}}
+    assert fault_lines(metrics) == ["  the valve driver's watchdog closed the valve 1 time(s); longest gap on the "
+                                    "bus between samples 4.5 ms, between commands 5.5 ms; periods the plant "
+                                    "started late: 2"]
+    assert run_problems(metrics) == ["the valve driver's watchdog closed the valve 1 time(s)"]
+
+
 def test_realtime_run_of_ten_seconds_holds_the_loop(bus, capsys):
     """The loop held: no fault, no watchdog closure, every figure computed, the tracking error
     within twice the in-process figure (deadline misses and latency are make bench's)."""
@@ -135,17 +153,22 @@ def test_realtime_run_of_ten_seconds_holds_the_loop(bus, capsys):
     m = result.metrics
     local = compute_metrics(run_scenario(scenario, duration_s=10.0).trace, scenario)
     timing = m["firmware_timing_us"]
+    stalled = timing["max_us"] > 3_000 or m["plant_overruns"] > 0 or m["longest_gap_ms"]["samples"] > 3.0
     starved = (m["first_out"] in ("sensor_timeout", "loop_overrun") and timing["max_us"] > 3_000
-               or m["first_out"] == "bench_pc_timeout")
+               or m["first_out"] == "bench_pc_timeout"
+               or m["first_out"] == "none" and m["driver_timeouts"] > 0 and stalled)
     if starved:
-        # The machine stalled a node for several periods, or the runner's bench PC thread for half
-        # a second (a shared VM's vCPU taken away; two real-time nodes on two cores): the run must
-        # then say so loudly, and did; the loop-held assertions below need a machine that holds
-        # 1 kHz (make bench measures it).
-        assert any(m["first_out"] in problem for problem in run_problems(m)), run_problems(m)
-        pytest.skip(f"this machine did not hold a 1 kHz loop: {m['first_out']} at sample "
-                    f"{m['trips'][0]['sample']} ({m['trips'][0]['detail']}), firmware processing p99 "
-                    f"{timing['p99_us']} us, max {timing['max_us'] / 1e3:.1f} ms; the run failed loudly as it must")
+        # The machine stalled a node for several periods (the firmware's answer later than 3 ms
+        # after its sample's first frame, or the plant starting a period late or publishing 3 ms
+        # apart: a shared VM's vCPU taken away; two real-time nodes on two cores), or the runner's
+        # bench PC thread for half a second: the run must then say so loudly, and did; the
+        # loop-held assertions below need a machine that holds 1 kHz (make bench measures it).
+        problems = run_problems(m)
+        assert problems and (m["first_out"] == "none" or m["first_out"] in problems[0]), problems
+        pytest.skip(f"this machine did not hold a 1 kHz loop: {problems[0]}; firmware processing p99 "
+                    f"{timing['p99_us']} us, max {timing['max_us'] / 1e3:.1f} ms, plant late "
+                    f"{m['plant_overruns']} periods, longest gaps {m['longest_gap_ms']} ms; the run failed "
+                    f"loudly as it must")
     assert m["first_out"] == "none", m["trips"]
     assert m["driver_timeouts"] == 0
     assert "omitted" not in m
