@@ -157,6 +157,45 @@ class BenchParameters:
         return bench
 
 
+class PlantFactorError(BenchFileError):
+    """A ``--plant-factor NAME=X`` that cannot be applied (exit 2 in the CLIs)."""
+
+    def __init__(self, item: str, problem: str):
+        super().__init__("--plant-factor", item, problem)
+        ValueError.__init__(self, f"--plant-factor {item!r}: {problem}")
+
+
+def parse_plant_factors(items: list[str] | tuple[str, ...]) -> dict[str, float]:
+    """``["q_n=0.7", "beta=1.2"]`` -> ``{"q_n": 0.7, "beta": 1.2}``: factors on the bench's
+    datasheet values (BenchParameters field names, dimensionless) that the plant gets and the
+    controller does not: a real valve, fluid or load that differs from its datasheet."""
+    names = {f.name for f in fields(BenchParameters)} - {"p_s", "p_t"}
+    factors: dict[str, float] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or name not in names:
+            raise PlantFactorError(item, f"expected NAME=FACTOR with NAME one of {', '.join(sorted(names))}")
+        try:
+            factor = float(text)
+        except ValueError:
+            raise PlantFactorError(item, f"the factor {text!r} is not a number") from None
+        if not (math.isfinite(factor) and factor > 0.0):
+            raise PlantFactorError(item, f"the factor must be finite and > 0, got {text!r}")
+        factors[name] = factors.get(name, 1.0) * factor
+    return factors
+
+
+def with_factors(bench: BenchParameters, factors: dict[str, float]) -> BenchParameters:
+    """``bench`` with each named parameter multiplied by its factor (validated like a file)."""
+    if not factors:
+        return bench
+    try:
+        return bench.replace(**{name: getattr(bench, name) * factor for name, factor in factors.items()})
+    except (ValueError, BenchFileError) as exc:
+        raise PlantFactorError(", ".join(f"{n}={f:g}" for n, f in factors.items()), str(exc)) from None
+
+
 def _read_toml(path: Path, seen: tuple[Path, ...]) -> dict:
     if path in seen:
         raise BenchFileError(path, "extends", "files extend each other in a cycle")

@@ -18,7 +18,7 @@ import math
 import can
 
 from dbc import BenchCodec, ControllerStatus, FrameError, SampleAssembler, ValveCommand
-from dbc.frames import ProgramStatus, SampleIndexUnwrapper, SensorForce, SensorHydraulic, SensorMotion, readings_of
+from dbc.frames import LawAdaptation, ProgramStatus, SampleIndexUnwrapper, SensorForce, SensorHydraulic, SensorMotion, readings_of
 from dbc.vocabulary import BenchState, ProgramState
 from firmware_py.controller_config import ControllerConfig
 from firmware_py.force_loop import feedback_force
@@ -66,6 +66,9 @@ class Acquisition:
         if isinstance(frame, ProgramStatus):
             return [("program", (t, ProgramState[frame.state.upper()], frame.program_id, frame.cycles,
                                  frame.time_left_s))]
+        if isinstance(frame, LawAdaptation):
+            return [("adaptation", (t, frame.kv_ratio, int(frame.kv_adapting), int(frame.peak_valley),
+                                    frame.amplitude_gain, frame.mean_correction))]
         return []
 
     def finish(self) -> list[tuple[str, tuple]]:

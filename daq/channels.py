@@ -2,7 +2,7 @@
 
 Every signal is kept at the rate the bus carries it, one table per rate (as MDF4 keeps channel
 groups): the control samples at 1 kHz, the controller's status at 100 Hz, the program's status
-at 10 Hz, the counted cycles and the bench state's changes as they happen. The readings are
+at 10 Hz, the law's estimates at 10 Hz (while it adapts), the counted cycles and the bench state's changes as they happen. The readings are
 those of :class:`dbc.frames.SensorSample` (their units from there); nothing is declared twice.
 """
 
@@ -56,6 +56,15 @@ PROGRAM = (
     Channel("time_left", "second", "u2", "time left at full amplitude (65535: endless)"),
 )
 
+ADAPTATION = (
+    Channel("t", "second", "f8", "bus time of the LawAdaptation frame (10 Hz while a correction is on)"),
+    Channel("kv_ratio", "dimensionless", "f8", "the ff law's estimate of k_v / k_vC, scaling the compensator"),
+    Channel("kv_adapting", "", "u1", "1: the estimate was being updated (else frozen)"),
+    Channel("peak_valley", "", "u1", "1: the program has peak / valley control (the next two are its corrections)"),
+    Channel("amplitude_gain", "dimensionless", "f8", "peak / valley control: the factor on the reference"),
+    Channel("mean_correction", "newton", "f8", "peak / valley control: the force added to the reference"),
+)
+
 CYCLES = (
     Channel("cycle", "", "u8", "cycle number, from 1 (mean crossings of the recorded force)"),
     Channel("k_end", "", "i8", "sample index of the upward mean crossing that closed the cycle"),
@@ -74,7 +83,8 @@ EVENTS = (
 )
 
 TABLES: dict[str, tuple[Channel, ...]] = {
-    "samples": SAMPLES, "status": STATUS, "program": PROGRAM, "cycles": CYCLES, "events": EVENTS,
+    "samples": SAMPLES, "status": STATUS, "program": PROGRAM, "adaptation": ADAPTATION, "cycles": CYCLES,
+    "events": EVENTS,
 }
 
 

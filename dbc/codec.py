@@ -45,6 +45,7 @@ from dbc.frames import (
     BenchReference,
     ControllerStatus,
     HydraulicCommand,
+    LawAdaptation,
     LoopTiming,
     ProgramStatus,
     SensorForce,
@@ -129,6 +130,13 @@ LAYOUTS = {
         ("p99_us", "ProcessingP99", INT),
         ("max_us", "ProcessingMax", INT),
         ("deadline_misses", "DeadlineMisses", INT),
+    )),
+    LawAdaptation: ("LawAdaptation", (
+        ("kv_ratio", "KvRatio", SI),
+        ("kv_adapting", "KvAdapting", BOOL),
+        ("peak_valley", "PeakValleyActive", BOOL),
+        ("amplitude_gain", "AmplitudeGain", SI),
+        ("mean_correction", "MeanCorrection", SI),
     )),
     BenchCommand: ("BenchCommand", (
         ("enable", "Enable", BOOL),

@@ -163,6 +163,18 @@ class LoopTiming:
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
+class LawAdaptation:
+    """Controller -> bench PC (frame LawAdaptation), 10 Hz while a correction is on: the ff law's
+    k_v estimate and a program's peak / valley control."""
+
+    kv_ratio: float = 1.0  # the k_v / k_vC estimate in use [-]
+    kv_adapting: bool = False  # updated in the last control step (else frozen)
+    peak_valley: bool = False  # the program playing has peak / valley control
+    amplitude_gain: float = 1.0  # its factor on the reference [-]
+    mean_correction: float = 0.0  # its force added to the reference [N]
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
 class HydraulicCommand:
     """Controller -> power unit (frame HydraulicCommand), 10 Hz and on change (sent twice)."""
 
@@ -212,5 +224,6 @@ class BenchReference:
 
 
 FRAME_TYPES = (ValveCommand, SensorHydraulic, SensorMotion, SensorForce, HydraulicCommand,
-               ControllerStatus, SupervisorStatus, LoopTiming, ProgramStatus, BenchCommand, BenchReference)
+               ControllerStatus, SupervisorStatus, LoopTiming, LawAdaptation, ProgramStatus, BenchCommand,
+               BenchReference)
 SENSOR_FRAME_TYPES = (SensorHydraulic, SensorMotion, SensorForce)

@@ -19,7 +19,8 @@ import math
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
-from benchio.toml_schema import flatten, read_toml
+from benchio.toml_schema import Key, check, flatten, read_toml
+from firmware_py.amplitude_control import AmplitudeControlGains
 from firmware_py.safety_config import SafetyConfig, safety_from_flat
 
 BAR = 1e5  # Pa
@@ -66,6 +67,57 @@ SEED_FLOW_PI = PIGains(kp=7.3e-8, ki=7.1e-6, kt=7.1e-6 / 7.3e-8)
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
+class KvAdaptation:
+    """Law "ff": the online estimate of the valve constant's ratio k_v / k_vC (force_loop.py).
+
+    The estimate scales the compensator's k_vC; it is updated only while ``enabled``, ACTIVE, not
+    saturated and |Q_ff| >= ``min_flow`` of the full-open flow, follows a least-squares fit of
+    time constant ``time``, moves at most ``rate`` per second and stays in [ratio_min, ratio_max].
+    """
+
+    enabled: bool = False
+    time: float = 0.5  # forgetting time constant of the fit [s]
+    min_flow: float = 0.05  # |Q_ff| / (k_vC sqrt(dp)) below which it is frozen [-]
+    rate: float = 3.0  # largest change of the ratio per second [1/s]
+    ratio_min: float = 0.5  # bounds of k_v / k_vC [-]
+    ratio_max: float = 2.0
+
+
+KV_ADAPTATION_KEYS = (
+    Key("gains.ff.kv_adaptation.enabled", choices=("off", "on"), default="off"),
+    Key("gains.ff.kv_adaptation.time_s", low=1e-3, high=100.0, default=0.5),
+    Key("gains.ff.kv_adaptation.min_flow_fraction", low=0.0, high=1.0, low_open=True, default=0.05),
+    Key("gains.ff.kv_adaptation.rate_per_s", low=0.0, high=100.0, low_open=True, default=3.0),
+    Key("gains.ff.kv_adaptation.ratio_min", low=0.05, high=1.0, default=0.5),
+    Key("gains.ff.kv_adaptation.ratio_max", low=1.0, high=20.0, default=2.0),
+)
+
+
+AMPLITUDE_CONTROL_KEYS = (
+    Key("amplitude_control.gain", low=0.0, high=1.5, low_open=True, default=0.6),
+    Key("amplitude_control.max_step_fraction", low=0.0, high=0.5, low_open=True, default=0.03),
+    Key("amplitude_control.max_correction_fraction", low=0.0, high=1.0, low_open=True, default=0.3),
+    Key("amplitude_control.new_segment_fraction", low=0.0, high=1.0, low_open=True, default=0.02),
+)
+
+
+def amplitude_control_from_flat(flat: dict, fail) -> AmplitudeControlGains:
+    """The peak / valley control's gains of a flattened controller file (``amplitude_control.*``)."""
+    v = check(flat, AMPLITUDE_CONTROL_KEYS, fail, prefix="amplitude_control.")
+    return AmplitudeControlGains(gain=v["amplitude_control.gain"], max_step=v["amplitude_control.max_step_fraction"],
+                                 max_correction=v["amplitude_control.max_correction_fraction"],
+                                 new_segment=v["amplitude_control.new_segment_fraction"])
+
+
+def kv_adaptation_from_flat(flat: dict, fail) -> KvAdaptation:
+    """The KvAdaptation of a flattened controller file (keys ``gains.ff.kv_adaptation.*``)."""
+    v = {key.rsplit(".", 1)[1]: value for key, value in
+         check(flat, KV_ADAPTATION_KEYS, fail, prefix="gains.ff.kv_adaptation.").items()}
+    return KvAdaptation(enabled=v["enabled"] == "on", time=v["time_s"], min_flow=v["min_flow_fraction"],
+                        rate=v["rate_per_s"], ratio_min=v["ratio_min"], ratio_max=v["ratio_max"])
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
 class SensorLimits:
     """Full scales [SI]; a sample or reference outside them is a latched fault (never clipped)."""
 
@@ -90,6 +142,8 @@ class ControllerConfig:
     ff_pi: PIGains  # law "ff": e [N] -> Q_ref [m^3/s], in addition to Q_ff
     ff_lead: float  # law "ff": lead time of Q_ff, the valve's lag it makes up for [s]
     ff_model: str  # law "ff": "chambers" (measured Q_B/Q_A) | "reduced" (eq 4.31, Q_B = alpha Q_A)
+    kv_adaptation: KvAdaptation = KvAdaptation()  # law "ff": the online k_v / k_vC estimate (off)
+    amplitude_control: AmplitudeControlGains = AmplitudeControlGains()  # a program's peak / valley control
     k_vc_ratio: float  # k_vC / k_v, section 6.3.2 [-]
     dp_min: float  # smallest pressure drop the compensator divides by [Pa]
     constant_p_a: float | None  # section 6.3.3: fixed p_A for the compensator [Pa], None = measured
@@ -261,6 +315,22 @@ def _validate(config: ControllerConfig) -> None:
     for name, section in _GAIN_SECTIONS.items():
         if not isinstance(getattr(config, name), PIGains):
             raise ConfigError(section, "must be a PIGains")
+    if not isinstance(config.kv_adaptation, KvAdaptation):
+        raise ConfigError("gains.ff.kv_adaptation", "must be a KvAdaptation")
+    adapt = config.kv_adaptation
+    for key, value in zip(("time_s", "min_flow_fraction", "rate_per_s", "ratio_min", "ratio_max"),
+                          (adapt.time, adapt.min_flow, adapt.rate, adapt.ratio_min, adapt.ratio_max)):
+        spec = next(k for k in KV_ADAPTATION_KEYS if k.name.endswith("." + key))
+        spec.si(value, lambda name, problem: ConfigError(name, problem))
+    if adapt.time <= config.dt:
+        raise ConfigError("gains.ff.kv_adaptation.time_s", f"{adapt.time!r} s must exceed T_s = {config.dt:g} s")
+    if not isinstance(adapt.enabled, bool):
+        raise ConfigError("gains.ff.kv_adaptation.enabled", f"must be a bool, got {adapt.enabled!r}")
+    if not isinstance(config.amplitude_control, AmplitudeControlGains):
+        raise ConfigError("amplitude_control", "must be an AmplitudeControlGains")
+    pvc = config.amplitude_control
+    for spec, value in zip(AMPLITUDE_CONTROL_KEYS, (pvc.gain, pvc.max_step, pvc.max_correction, pvc.new_segment)):
+        spec.si(value, lambda name, problem: ConfigError(name, problem))
     if not isinstance(config.limits, SensorLimits):
         raise ConfigError("limits", "must be a SensorLimits")
     if not isinstance(config.safety, SafetyConfig):
@@ -312,8 +382,10 @@ def load_controller_config(path: Path | str = DEFAULT_CONTROLLER_CONFIG, **overr
     specs = {spec.key: spec for spec in _NUMBERS}
     known = set(specs) | {key for key, _, _ in _CHOICES} | {_RATE_KEY}
     safety = safety_from_flat(flat, lambda key, problem: ConfigError(key, problem, path=path))
+    kv_adaptation = kv_adaptation_from_flat(flat, lambda key, problem: ConfigError(key, problem, path=path))
+    amplitude_control = amplitude_control_from_flat(flat, lambda key, problem: ConfigError(key, problem, path=path))
     for key in flat:
-        if key not in known and not key.startswith("safety."):
+        if key not in known and not key.startswith(("safety.", "gains.ff.kv_adaptation.", "amplitude_control.")):
             raise ConfigError(key, "unknown key (misspelt?)", path=path)
     for key in known - _OPTIONAL:
         if key not in flat:
@@ -346,7 +418,7 @@ def load_controller_config(path: Path | str = DEFAULT_CONTROLLER_CONFIG, **overr
             **choices,
             dt=1.0 / rate,
             force_pi=gains("force_pi"), flow_pi=gains("flow_pi"), ff_pi=gains("ff_pi"),
-            ff_lead=si["ff_lead"],
+            ff_lead=si["ff_lead"], kv_adaptation=kv_adaptation, amplitude_control=amplitude_control,
             k_vc_ratio=si["k_vc_ratio"], dp_min=si["dp_min"], constant_p_a=si.get("constant_p_a"),
             area_a=math.pi * diameter**2 / 4.0, area_b=math.pi * (diameter**2 - rod**2) / 4.0,
             stroke=si["stroke"],

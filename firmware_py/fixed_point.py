@@ -235,7 +235,11 @@ def _refuse(key: str, problem: str) -> None:
 
 
 def check_fixed_point_ranges(config: ControllerConfig) -> None:
-    """Raise ConfigError (naming the key) when a full scale or constant exceeds the Q formats."""
+    """Raise ConfigError (naming the key) when a full scale or constant exceeds the Q formats, or
+    when the configuration asks for what the integer law does not do (the k_v adaptation)."""
+    if config.law == "ff" and config.kv_adaptation.enabled:
+        raise ConfigError("gains.ff.kv_adaptation.enabled", "the fixed-point law has no k_v adaptation yet: "
+                          "set it \"off\" or run the float law")
     lim = config.limits
     if lim.pressure > 5e8:
         _refuse("limits.pressure_bar", f"{lim.pressure / 1e5:g} bar > 5000 bar: drops would overflow int32 Pa")
@@ -335,6 +339,7 @@ class FixedPointForceController:
     def __init__(self, config: ControllerConfig):
         check_fixed_point_ranges(config)
         self.config = config
+        self.adapting = True  # the ForceLaw contract; this law adapts nothing
         self.dt = config.dt
         self._flow_law = config.law != "pi"
         self._feed_forward = config.law == "ff"
@@ -408,7 +413,7 @@ class FixedPointForceController:
             u_v=from_q(u_v, U_FRAC), u_unsat=from_q(u_unsat, U_FRAC), f_fb=from_q(f_fb, F_FRAC),
             error=from_q(error, F_FRAC), q_ref=from_q(q_ref, Q_FRAC), q_ff=from_q(q_ff, Q_FRAC),
             integrator=from_q(self.integrator_q, i_frac), branch=branch,
-            saturated=u_v != u_unsat, fault=FAULT_NONE)
+            saturated=u_v != u_unsat, fault=FAULT_NONE, kv_ratio=1.0)
 
     def _check(self, s: SensorSample, f_ref: float, f_ref_rate: float) -> int:
         """The float law's full-scale check, on the floats: FAULT_NONE when every input fits."""

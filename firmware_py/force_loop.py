@@ -9,6 +9,8 @@ Laws (``ControllerConfig.law``):
   asks for: eq 4.31 solved for Q_A, Q_ff = -A_A v_p + dF_ref/dt / (A_A C_H(x_p)) (``ff_model =
   "reduced"``), or its two-chamber form with the measured flow ratio Q_B/Q_A in place of eq
   4.30's alpha (``"chambers"``, the default); led by ``ff_lead`` to make up for the valve's lag.
+  With ``kv_adaptation`` on, the compensator's k_vC is scaled by an online estimate of the real
+  valve's k_v / k_vC (below).
 
 Force feedback F = A_A (p_A - alpha p_B) (eqs 4.25, 5.1) or the load cell F_cell.
 
@@ -24,6 +26,16 @@ k_vC sqrt(dp) at this step's drop, so a branch switch cannot leave it beyond the
 
 The singularity: the compensator divides by sqrt(max(dp, dp_min)), so a drop at or below
 dp_min (noise, dp < 0) gives a bounded u_v with the sign of Q_ref.
+
+The k_v adaptation (law ``ff``, beyond the seed): if the valve passes theta times the flow
+k_vC sqrt(dp) u_v the compensator assumes, a loop whose model is right needs Q_ref = Q_ff theta_hat
+/ theta, theta_hat the estimate in use (the PI supplies the rest). The estimate is the least
+squares fit of that line over the recent samples, theta_hat <- sum(theta_hat Q_ff^2) / sum(Q_ff
+Q_ref), with forgetting (time constant ``time``) and a prior of one time constant at the gate flow
+on the current estimate; it is updated only while the supervisor says ACTIVE (``adapting``), the
+valve is not saturated and |Q_ff| >= ``min_flow`` k_vC sqrt(dp); it moves at most ``rate`` T_s
+per step and stays in [ratio_min, ratio_max]. It survives a reset (it is the valve's, not the
+run's); the fit restarts from it. Other errors that scale Q_ff (a wrong beta) are taken in too.
 
 The step reads no clock, does no I/O, uses ``math`` only; the same input sequence gives the same
 bits. A non-finite or out-of-range input is a latched fault: u_v = 0 and ``fault`` set until
@@ -61,7 +73,7 @@ __all__ = [
 
 # ControlOutput(u_v, u_unsat, f_fb, error, q_ref, q_ff, integrator, branch, saturated, fault), the
 # same record built 3x faster: the step builds one per period.
-_output = record_maker(ControlOutput)
+_output = record_maker(ControlOutput)  # (..., fault, kv_ratio)
 
 
 class ValveCompensator:
@@ -132,6 +144,16 @@ class ForceController:
         self._two_chamber = config.ff_model == "chambers"
         self._sigma = config.sigma
         self._lim = full_scales(config)
+        adapt = config.kv_adaptation
+        self._adapt = self._feed_forward and adapt.enabled
+        self._forget = 1.0 - config.dt / adapt.time
+        self._adapt_step = adapt.rate * config.dt
+        self._ratio_min, self._ratio_max, self._min_flow = adapt.ratio_min, adapt.ratio_max, adapt.min_flow
+        gate = adapt.min_flow * self.compensator.k_vc * math.sqrt(config.p_s / 2.0)
+        self._prior = gate * gate * adapt.time / config.dt  # one time constant of samples at the gate flow
+        self.kv_ratio = 1.0  # k_v / k_vC estimate the compensator uses (1 without adaptation)
+        self.adapting = True  # the supervisor clears it outside ACTIVE: the estimate is then frozen
+        self.kv_updated = False  # the last step updated the estimate
         self.reset()
 
     def reset(self, f_measured: float = 0.0) -> None:
@@ -144,6 +166,8 @@ class ForceController:
         self.integrator = 0.0
         self.u_prev = 0.0
         self._q_model_prev = None  # the first step after a reset seeds it (no derivative kick)
+        self._fit_den = self._prior  # the k_v fit restarts from the estimate held
+        self._fit_num = self.kv_ratio * self._prior
         self.fault = FAULT_NONE if math.isfinite(f_measured) else FAULT_NOT_FINITE
 
     def step(self, sample: SensorSample, f_ref: float, f_ref_rate: float = 0.0) -> ControlOutput:
@@ -168,7 +192,8 @@ class ForceController:
         integrator = integral + self.dt * self._kt * (u_v - u_unsat)
         self.integrator = 1.0 if integrator > 1.0 else (-1.0 if integrator < -1.0 else integrator)
         self.u_prev = u_v
-        return _output(u_v, u_unsat, f_fb, error, 0.0, 0.0, self.integrator, BRANCH_NONE, u_v != u_unsat, FAULT_NONE)
+        return _output(u_v, u_unsat, f_fb, error, 0.0, 0.0, self.integrator, BRANCH_NONE, u_v != u_unsat, FAULT_NONE,
+                       1.0)
 
     def _flow_step(self, s: SensorSample, f_ref: float, f_ref_rate: float, f_fb: float,
                    error: float) -> ControlOutput:
@@ -193,7 +218,9 @@ class ForceController:
         integral = self.integrator + self.dt * self._ki * error
         q_ref = q_ff + self._kp * error + integral
 
-        q_full = comp.k_vc * math.sqrt(dp)  # comp.full_open_flow(dp)
+        q_nominal = comp.k_vc * math.sqrt(dp)  # comp.full_open_flow(dp)
+        kv_ratio = self.kv_ratio
+        q_full = kv_ratio * q_nominal  # the flow the valve is estimated to pass fully open
         u_unsat = q_ref / q_full
         if u_unsat > 1.0:
             u_v, q_sat = 1.0, q_full
@@ -204,7 +231,26 @@ class ForceController:
         integrator = integral + self.dt * self._kt * (q_sat - q_ref)
         self.integrator = q_full if integrator > q_full else (-q_full if integrator < -q_full else integrator)
         self.u_prev = u_v
-        return _output(u_v, u_unsat, f_fb, error, q_ref, q_ff, self.integrator, branch, u_v != u_unsat, FAULT_NONE)
+        self.kv_updated = (self._adapt and self.adapting and u_v == u_unsat
+                           and abs(q_ff) >= self._min_flow * q_nominal)
+        if self.kv_updated:
+            self._fit_kv_ratio(q_ff, q_ref)
+        return _output(u_v, u_unsat, f_fb, error, q_ref, q_ff, self.integrator, branch, u_v != u_unsat, FAULT_NONE,
+                       kv_ratio)
+
+    def _fit_kv_ratio(self, q_ff: float, q_ref: float) -> None:
+        """One sample into the k_v / k_vC fit (module docstring); the estimate moves towards it."""
+        w = self._forget
+        self._fit_num = w * self._fit_num + self.kv_ratio * q_ff * q_ff
+        self._fit_den = w * self._fit_den + q_ff * q_ref
+        if self._fit_den <= 0.0:  # Q_ref against Q_ff: no fit to follow (a transient)
+            return
+        target = self._fit_num / self._fit_den
+        target = self._ratio_max if target > self._ratio_max else (self._ratio_min if target < self._ratio_min
+                                                                   else target)
+        move = target - self.kv_ratio
+        step = self._adapt_step
+        self.kv_ratio += step if move > step else (-step if move < -step else move)
 
     def feed_forward(self, x_p: float, v_p: float, f_ref_rate: float,
                      flow_ratio: float | None = None) -> float:

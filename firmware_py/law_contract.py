@@ -43,6 +43,7 @@ class ControlOutput:
     branch: int  # BRANCH_SUPPLY, BRANCH_TANK, or BRANCH_NONE
     saturated: bool  # |u_unsat| > 1
     fault: int  # FAULT_* (latched)
+    kv_ratio: float = 1.0  # the k_v / k_vC estimate the compensator used ("ff" with kv_adaptation; else 1)
 
 
 def faulted_output(code: int) -> ControlOutput:
@@ -55,6 +56,8 @@ class ForceLaw(Protocol):
     """What the supervisor and the runners call: a force law of either arithmetic."""
 
     fault: int  # FAULT_* latched, FAULT_NONE while running
+    adapting: bool  # the caller's word that the loop follows its reference (ACTIVE): a law that
+    # adapts (the float "ff" with kv_adaptation) updates its estimate only while it is True
 
     def reset(self, f_measured: float = 0.0) -> None:
         """Clear the state and a latched fault; start bumplessly from the measured force [N]."""

@@ -5,6 +5,8 @@ A program file (TOML, force in kN, time in s, frequency in Hz; ``programs/*.toml
     id = 4                        # the number the bench PC selects it by (BenchCommand.ScenarioId)
     name = "block fatigue"
     description = "..."
+    amplitude_control = "off"     # "peak_valley": cycle by cycle, the firmware brings the measured
+                                  # peaks and valleys to the program's (amplitude_control.py)
     [parameters]                  # optional: set by the bench PC (BenchReference) at start
     amplitude_kn = 30.0           # a segment key given as the string "amplitude" takes it
     frequency_hz = 1.0            # ... "frequency"
@@ -59,6 +61,7 @@ from firmware_py.reference import CsvReferenceError, _read_history, interpolate_
 SEGMENT_TYPES = ("step", "ramp", "dwell", "cyclic", "sweep", "profile")
 SHAPES = ("sine", "triangle", "square")
 END_ACTIONS = ("continue", "hold", "stop")
+AMPLITUDE_CONTROLS = ("off", "peak_valley")  # a program's amplitude control (firmware_py/amplitude_control.py)
 PARAMETERS = {"amplitude": "amplitude_kn", "frequency": "frequency_hz", "offset": "offset_kn"}
 
 
@@ -165,6 +168,7 @@ class Program:
     dt: float
     blocks: tuple[Block, ...]
     parameters: dict[str, float] = field(default_factory=dict)  # SI defaults, by parameter name
+    amplitude_control: str = "off"  # "peak_valley": the firmware corrects peaks and valleys per cycle
     _starts: tuple[int, ...] = field(init=False, repr=False)  # program position of each block
 
     def __post_init__(self) -> None:
@@ -370,7 +374,8 @@ def _compile(path: Path, data: dict, histories: dict[str, tuple], dt: float, ove
     fail = lambda key, problem: ProgramFileError(path, key, problem)  # noqa: E731
     top = {k: v for k, v in data.items() if k not in ("segment", "parameters")}
     head = check(top, (Key("id", low=1, high=255, integer=True), Key("name", text=True, default=""),
-                       Key("description", text=True, default="")), fail)
+                       Key("description", text=True, default=""),
+                       Key("amplitude_control", choices=AMPLITUDE_CONTROLS, default="off")), fail)
     param_keys = tuple(Key(f"parameters.{k}", scale=_scale_of(k), optional=True) for k in PARAMETERS.values())
     p = check(flatten({"parameters": data.get("parameters", {})}), param_keys, fail, prefix="parameters.")
     params = {name: p[f"parameters.{key}"] for name, key in PARAMETERS.items() if p[f"parameters.{key}"] is not None}
@@ -402,7 +407,8 @@ def _compile(path: Path, data: dict, histories: dict[str, tuple], dt: float, ove
         if block.one is None:
             raise fail(f"segment[{b}]", "an endless cyclic segment (cycles = 0) must be the program's last")
     return Program(id=head["id"], name=head["name"] or path.stem, description=head["description"],
-                   dt=dt, blocks=tuple(blocks), parameters={**params, **overrides})
+                   dt=dt, blocks=tuple(blocks), parameters={**params, **overrides},
+                   amplitude_control=head["amplitude_control"])
 
 
 DEFAULT_PROGRAMS_DIR = Path(__file__).resolve().parent.parent / "programs"  # a checkout's programs/

@@ -68,6 +68,11 @@ class ProgramRunner:
         return None if self._length is None else max(0, self._length - self.p) * self.dt
 
     @property
+    def scale(self) -> float:
+        """The taper's scale of the moment: 1 running, 0 stopped, between in a taper."""
+        return self._scale_now()
+
+    @property
     def resumable(self) -> bool:
         return self.state != ProgramState.DONE
 

@@ -28,6 +28,7 @@ from operator import attrgetter, lt
 from dbc.frames import BenchCommand, BenchReference
 from dbc.vocabulary import BenchState, FaultCode, PowerLevel, ProgramState, RefusalReason, Request, TripAction
 from firmware_py import detectors as det
+from firmware_py.amplitude_control import PeakValleyCompensator
 from firmware_py.bench_states import BenchStateMachine, Event
 from firmware_py.controller_config import UNTUNED_FEEDBACK, ControllerConfig
 from firmware_py.force_loop import FAULT_NONE, ControlOutput, SensorSample, feedback_force
@@ -121,6 +122,7 @@ class Supervisor:
         self.controller = None
         self.programs = ProgramLibrary() if programs is None else programs  # the test programs, by id
         self.runner: ProgramRunner | None = None  # what ACTIVE plays
+        self.amplitude: PeakValleyCompensator | None = None  # the runner's peak / valley control
         self.program_id = 0  # the runner's program file id (0: a reference the bench PC shaped)
         self._selection: tuple | None = None  # the bench PC's selection the runner plays
         self.bench_reference = BenchReference(amplitude=0.0, frequency=1.0, offset=0.0)
@@ -345,14 +347,25 @@ class Supervisor:
         x.force_control = x.loop_closed and not self.position_hold
         x.tracking = state in _TRACKING and not self.position_hold
         x.powered = x.loop_closed or x.power != PowerLevel.OFF
-        self.f_ref, self._f_ref_rate = self._setpoint() if x.loop_closed else (0.0, 0.0)
+        self.f_ref, self._f_ref_rate = self._setpoint(x.f_fb) if x.loop_closed else (0.0, 0.0)
         x.f_ref = self.f_ref
         x.tracking_error = abs(x.f_ref - x.f_fb)
 
-    def _setpoint(self) -> tuple[float, float]:
+    def _setpoint(self, f_measured: float) -> tuple[float, float]:
         state = self.machine.state
+        amplitude = self.amplitude
         if state == S.ACTIVE:
-            return self.runner.step()
+            if amplitude is None:
+                return self.runner.step()
+            runner = self.runner
+            f_ref, rate = runner.step()
+            if runner.state == ProgramState.RUNNING:
+                amplitude.observe(runner.cycles, f_ref, f_measured)
+            else:
+                amplitude.interrupt()
+            return amplitude.command(f_ref, rate, runner.scale)
+        if amplitude is not None:
+            amplitude.interrupt()  # frozen while it holds or reacts to a fault
         if state == S.FAULT_REACTION and self._taper is not None:
             start, k_start, n = self._taper
             w, dw = _raised_cosine((self.samples - k_start) / n)
@@ -483,6 +496,8 @@ class Supervisor:
                 self.runner.resume()
         else:
             self.runner = ProgramRunner(program, f_start=self.hold_force, taper_s=self.config.safety.stop_taper_s)
+            self.amplitude = (PeakValleyCompensator(self.config.amplitude_control)
+                              if getattr(program, "amplitude_control", "off") == "peak_valley" else None)
             self.program_id = cmd.scenario_id if cmd.reference_mode == "scenario" else 0
             self._selection = selection
         self.machine.fire(Event.ACTIVATE, now)
@@ -530,6 +545,7 @@ class Supervisor:
             u = 1.0 if u > 1.0 else (-1.0 if u < -1.0 else u)
             out = None
         else:
+            self.controller.adapting = state == S.ACTIVE  # an adapting law learns only while tracking
             out = self.controller.step(s, self.f_ref, self._f_ref_rate)
             if out.fault != FAULT_NONE:
                 self._trip(FaultCode(out.fault), TripAction.INTERLOCK,

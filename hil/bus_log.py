@@ -14,7 +14,7 @@ import can
 import numpy as np
 
 from dbc import BenchCodec, FrameError, SampleAssembler, TransducerSample, ValveCommand
-from dbc.frames import SampleIndexUnwrapper, SensorForce, SensorHydraulic, SensorMotion
+from dbc.frames import LawAdaptation, SampleIndexUnwrapper, SensorForce, SensorHydraulic, SensorMotion
 from hil.busload import bus_load, frame_bits_worst_case
 from firmware_py.controller_config import ControllerConfig
 from firmware_py.force_loop import feedback_force
@@ -36,6 +36,8 @@ class BusRecord:
     frame_errors: int
     repeats: int  # samples published again (lockstep, while the answer was awaited)
     first_enabled: int | None  # the sample the loop started at
+    kv_ratio: float | None = None  # the last LawAdaptation's k_v / k_vC estimate (None: none was sent)
+    amplitude: tuple[float, float] | None = None  # its peak / valley corrections (gain, mean [N]), if on
 
     def latencies_s(self) -> np.ndarray:
         keys = [k for k in self.commands if k in self.sample_time]
@@ -63,6 +65,7 @@ def read_record(messages: list[can.Message], codec: BenchCodec | None = None) ->
     bits = errors = 0
     first_enabled = None
     sensor_bits = repeats = other_bits = 0
+    kv_ratio = amplitude = None
     for msg in messages:
         frame_bits = frame_bits_worst_case(len(msg.data), extended=msg.is_extended_id)
         try:
@@ -100,10 +103,13 @@ def read_record(messages: list[can.Message], codec: BenchCodec | None = None) ->
                     first_enabled = k
         else:
             other_bits += frame_bits
+            if isinstance(frame, LawAdaptation):
+                kv_ratio = frame.kv_ratio
+                amplitude = (frame.amplitude_gain, frame.mean_correction) if frame.peak_valley else None
     return BusRecord(samples=samples, sample_time=sample_time, commands=commands, command_time=command_time,
                      frames=len(messages), loop_bits=bits, other_bits=other_bits, frame_errors=errors,
-                     repeats=repeats,
-                     first_enabled=first_enabled)
+                     repeats=repeats, first_enabled=first_enabled, kv_ratio=kv_ratio,
+                     amplitude=amplitude)
 
 
 def trace_of(record: BusRecord, scenario: Scenario, *, config: ControllerConfig, supply_pa: float,

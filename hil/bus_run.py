@@ -136,6 +136,8 @@ def _run_processes(scenario: Scenario, spec: BusSpec, mode: str, supply: float, 
                           "--supply-bar", repr(supply / BAR), "--rate-hz", repr(1.0 / dt),
                           "--samples", str(n_samples), "--stats", str(stats_path), "--seed", str(seed), *faults,
                           *profile_args]
+            for name, factor in scenario.plant_factors:  # the plant's deviations from its datasheet
+                plant_args += ["--plant-factor", f"{name}={factor!r}"]
             if mode == "realtime":
                 plant_args += realtime_plant_args
             plant = children.python("plant", "plant_sim", "serve", *plant_args)
@@ -244,6 +246,11 @@ def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "loc
         firmware_timing_us=fw_stats["timing"],
         faults_injected=list(faults) + ([f"file {fault_file}"] if fault_file else []),
     )
+    if record.kv_ratio is not None and cfg.law == "ff" and cfg.kv_adaptation.enabled:
+        metrics["kv_ratio_end"] = round(record.kv_ratio, 4)  # as the bus carried it (LawAdaptation)
+    if record.amplitude is not None:
+        metrics["amplitude_gain_end"] = round(record.amplitude[0], 4)
+        metrics["mean_correction_end_n"] = round(record.amplitude[1], 1)
     if latencies.size:
         metrics.update(latency_ms_median=round(float(np.median(latencies)), 4),
                        latency_ms_p99=round(float(np.percentile(latencies, 99)), 4),
@@ -264,6 +271,8 @@ def run_problems(metrics: dict, *, expect_fault: set[str] | None = None) -> list
     left out for another reason (a run too short to score) is reported, not a failure.
     """
     problems = []
+    if "loop_never_closed" in metrics:
+        problems.append(f"the loop never closed: {metrics['loop_never_closed']}")
     first_out = metrics.get("first_out", "none")
     trips = metrics.get("trips", [])
     if expect_fault is None:

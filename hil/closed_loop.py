@@ -23,7 +23,7 @@ from dbc.frames import sensor_sample_of
 from firmware_py.controller_config import ControllerConfig, load_controller_config
 from firmware_py.force_loop import SensorSample, feedback_force
 from firmware_py.laws import make_controller
-from hil.scenarios import Scenario, get_scenario
+from hil.scenarios import Scenario, get_scenario, plant_bench
 from benchio.bench_file import load_bench
 from plant_sim.simulator import PlantSimulator
 
@@ -64,6 +64,7 @@ class Trace:
     branch: np.ndarray  # +1 supply-side drop, -1 tank-side, 0 none
     saturated: np.ndarray  # bool
     fault: np.ndarray  # int
+    kv_ratio: np.ndarray | None = None  # the law's k_v / k_vC estimate in use (None: not recorded)
 
     @property
     def rate_hz(self) -> float:
@@ -121,8 +122,7 @@ def run_closed_loop(scenario: Scenario | str, *, supply_pa: float | None = None,
         raise ValueError(f"delay_samples must be an integer >= 0, got {delay_samples!r}")
     in_flight = deque([0.0] * delay_samples)  # commands sent, not yet at the valve
 
-    bench = load_bench(scenario.bench_file).replace(p_s=supply)
-    plant = PlantSimulator(bench, dt=dt)
+    plant = PlantSimulator(plant_bench(scenario, supply), dt=dt)
     controller = make_controller(cfg, fixed_point=fixed_point)
     measured = plant.sample()
     sensors = sense(sensor_sample_of(measured))  # each plant sample passes the hook exactly once
@@ -142,12 +142,12 @@ def run_closed_loop(scenario: Scenario | str, *, supply_pa: float | None = None,
         rows.append((k * dt, f_ref, f_ref_rate, measured.f_l, measured.f_cell, out.f_fb, out.error, u_v,
                      out.u_v, out.u_unsat, measured.x_v, measured.x_p, measured.v_p, measured.p_a,
                      measured.p_b, measured.p_s, measured.q_a, out.q_ref, out.q_ff, out.integrator,
-                     out.branch, out.saturated, out.fault))
+                     out.branch, out.saturated, out.fault, out.kv_ratio))
         measured = plant.step(u_v)
 
     names = ("t", "f_ref", "f_ref_rate", "f_l", "f_cell", "f_fb", "error", "u_v", "u_ctrl", "u_unsat",
              "x_v", "x_p", "v_p", "p_a", "p_b", "p_s", "q_a", "q_ref", "q_ff", "integrator", "branch",
-             "saturated", "fault")
+             "saturated", "fault", "kv_ratio")
     cols = dict(zip(names, (np.array(c, dtype=float) for c in zip(*rows)))) if rows else \
         {name: np.zeros(0) for name in names}
     cols["branch"] = cols["branch"].astype(np.int8)

@@ -141,7 +141,7 @@ def run_in_process(config: ControllerConfig, bench: BenchParameters, *, command:
     sup = rig.firmware.sup
     names = ("t", "f_ref", "f_ref_rate", "f_l", "f_cell", "f_fb", "error", "u_v", "u_ctrl", "u_unsat",
              "x_v", "x_p", "v_p", "p_a", "p_b", "p_s", "q_a", "q_ref", "q_ff", "integrator", "branch",
-             "saturated", "fault")
+             "saturated", "fault", "kv_ratio")
     rows, states, seen, extra = [], [], [], []
     area_a, area_b = bench.area_a, bench.area_b
     from firmware_py.detectors import SENSOR_NAMES
@@ -165,7 +165,8 @@ def run_in_process(config: ControllerConfig, bench: BenchParameters, *, command:
                      truth.x_v, truth.x_p, truth.v_p, truth.p_a, truth.p_b, truth.p_s, truth.q_a,
                      out.q_ref if out is not None else 0.0, out.q_ff if out is not None else 0.0,
                      out.integrator if out is not None else 0.0, out.branch if out is not None else 0,
-                     out.saturated if out is not None else False, int(sup.first_out)))
+                     out.saturated if out is not None else False, int(sup.first_out),
+                     getattr(sup.controller, "kv_ratio", 1.0)))
         states.append(int(sup.state))
     cols = {name: np.array(c, dtype=float) for name, c in zip(names, zip(*rows))} if rows else \
         {name: np.zeros(0) for name in names}
@@ -198,12 +199,11 @@ def run_scenario(scenario, *, supply_pa: float | None = None, law: str | None = 
     """A named scenario (hil.scenarios) in process: the bench PC asks for power and the loop."""
     from hil.bus_run import bench_frames
     from hil.closed_loop import controller_config_for
-    from hil.scenarios import programs_of
-    from benchio.bench_file import load_bench
+    from hil.scenarios import plant_bench, programs_of
 
     supply = scenario.supply_pa if supply_pa is None else float(supply_pa)
     config = controller_config_for(scenario, law=law, supply_pa=supply)
-    bench = load_bench(scenario.bench_file).replace(p_s=supply)
+    bench = plant_bench(scenario, supply)
     command, reference = bench_frames(scenario, config)
     n = round((scenario.duration_s if duration_s is None else duration_s) / config.dt)
     return run_in_process(config, bench, command=command, reference=reference, n_samples=n, scenario=scenario.name,

@@ -45,6 +45,10 @@ def compute_metrics(trace: Trace, scenario: Scenario, *, loop_ended_at_s: float 
         "delay_samples": trace.delay_samples,
         "faults": int(np.count_nonzero(trace.fault[window])),
     }
+    if trace.kv_ratio is not None and trace.kv_ratio.size and np.any(trace.kv_ratio != 1.0):
+        metrics["kv_ratio_end"] = round(float(trace.kv_ratio[-1]), 6)  # the adapting law's k_v / k_vC
+    if scenario.plant_factors:
+        metrics["plant_factors"] = dict(scenario.plant_factors)
     omitted: dict[str, str] = {}
     pressures = np.concatenate([trace.p_a, trace.p_b])
     if pressures.size:

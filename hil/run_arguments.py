@@ -24,6 +24,10 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, *, default_scenario:
                                         "default: the scenario's")
     parser.add_argument("--profile", help="the rig's I/O profile (TOML, profiles/): its own DBC's frames, units and "
                                           "sampling in place of dbc/bench.dbc's sensor and valve frames")
+    parser.add_argument("--plant-factor", action="append", default=[], metavar="NAME=FACTOR",
+                        help="the plant differs from its bench file by this factor (a BenchParameters name: "
+                             "q_n=0.7 a valve passing 70 %% of its datasheet flow, sigma, beta, b_v, k_s, mass, "
+                             "...); the controller keeps the datasheet; repeatable")
     parser.add_argument("--program", metavar="FILE",
                         help="a test program (TOML, programs/) in place of the scenario's reference: the scenario "
                              "gives the law, bench and supply; the run lasts the program (an endless one: "
@@ -54,14 +58,20 @@ def checked_scenario(args: argparse.Namespace) -> tuple[Scenario | None, str | N
         return None, f"--supply-bar must be a positive number of bar, got {args.supply_bar!r}"
     if getattr(args, "bench", None):
         scenario = dataclasses.replace(scenario, bench_file=str(args.bench))
-    from benchio.bench_file import BenchFileError, load_bench
+    from benchio.bench_file import BenchFileError, load_bench, parse_plant_factors, with_factors
 
     try:
         bench = load_bench(scenario.bench_file)
         if args.supply_bar is not None:
-            bench.replace(p_s=args.supply_bar * 1e5)
+            bench = bench.replace(p_s=args.supply_bar * 1e5)
+        factors = parse_plant_factors(getattr(args, "plant_factor", []) or [])
+        with_factors(bench, factors)
     except BenchFileError as exc:
         return None, str(exc)
+    if factors:
+        scenario = dataclasses.replace(scenario, plant_factors=tuple(factors.items()),
+                                       description=f"{scenario.description}; plant "
+                                                   + ", ".join(f"{n} x{f:g}" for n, f in factors.items()))
     args.loaded_profile, problem = checked_profile(args)
     if problem:
         return None, problem
@@ -118,6 +128,8 @@ def expected_faults(args: argparse.Namespace) -> set[str] | None:
 def fault_lines(metrics: dict) -> list[str]:
     """The table's lines on faults, watchdogs and omitted figures."""
     lines = []
+    if "loop_never_closed" in metrics:
+        lines.append(f"  LOOP NEVER CLOSED: {metrics['loop_never_closed']}")
     for trip in metrics.get("trips", []):
         lines.append(f"  FAULT {trip['code']} ({trip['action']}) at sample {trip['sample']}: {trip['detail']}")
     if metrics.get("driver_timeouts"):

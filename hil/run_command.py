@@ -56,6 +56,13 @@ def _table(m: dict) -> str:
          + f"; answers later than a period: {m['late_answers']}"),
         ("state at end", f"{m['firmware_state']}, first-out fault {m['first_out']}"),
     ]
+    if "amplitude_gain_end" in m:
+        rows.insert(8, ("peak / valley", f"gain {m['amplitude_gain_end']:.4f}, mean correction "
+                                         f"{m['mean_correction_end_n']:.0f} N (the corrections at the end)"))
+    if "kv_ratio_end" in m:
+        rows.insert(8, ("k_v / k_vC", f"{m['kv_ratio_end']:.4f} (the law's estimate, LawAdaptation)"))
+    if "plant_factors" in m:
+        rows.insert(3, ("plant", ", ".join(f"{name} x{factor:g}" for name, factor in m["plant_factors"].items())))
     return "\n".join([f"  {name:<16} {value}" for name, value in rows] + fault_lines(m))
 
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from firmware_py.controller_config import SEED_FLOW_PI
+from firmware_py.controller_config import SEED_FLOW_PI, KvAdaptation
 from firmware_py.program import DEFAULT_PROGRAMS_DIR, Program, ProgramLibrary, read_program
 from firmware_py.program_runner import ProgramReference
 from firmware_py.reference import Reference
@@ -78,6 +78,8 @@ class Scenario:
     reference: Callable[[float], Reference]  # dt [s] -> the force reference (a ProgramFile for bus runs)
     period_s: float | None = None  # scoring: whole periods after the first; None = the whole run
     controller_changes: tuple[tuple[str, object], ...] = field(default=())  # ControllerConfig fields
+    plant_factors: tuple[tuple[str, float], ...] = field(default=())  # the plant's deviations from the
+    # bench file (BenchParameters field, factor): the controller keeps the datasheet values
 
     @property
     def supply_bar(self) -> float:
@@ -143,6 +145,8 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
     _sine("ff-sine", "ff"),
     _sine("comp1-sine-matched", "comp1", bench=MATCHED_VALVE_BENCH, note=_MATCHED),
     _sine("ff-sine-matched", "ff", bench=MATCHED_VALVE_BENCH, note=_MATCHED),
+    _sine("ff-sine-adaptive", "ff", note=", k_v / k_vC estimated online (kv_adaptation on)",
+          changes=(("kv_adaptation", KvAdaptation(enabled=True)),)),
     _sine("comp1-sine-uswitch", "comp1", note=", branch from u_v (6.3.3)", changes=(("switch", "valve"),)),
     _sine("comp1-sine-refswitch", "comp1", note=", branch from F_ref (eq 6.7)",
           changes=(("switch", "reference"),)),
@@ -181,6 +185,16 @@ class UnknownScenarioError(KeyError):
 
     def __str__(self) -> str:
         return f"unknown scenario {self.args[0]!r}; known: {', '.join(SCENARIOS)}"
+
+
+def plant_bench(scenario: Scenario, supply_pa: float | None = None):
+    """The plant's BenchParameters of a run: the bench file at the run's supply, with the
+    scenario's plant factors (benchio.bench_file.with_factors)."""
+    from benchio.bench_file import load_bench, with_factors
+
+    bench = load_bench(scenario.bench_file)
+    bench = bench.replace(p_s=scenario.supply_pa if supply_pa is None else float(supply_pa))
+    return with_factors(bench, dict(scenario.plant_factors))
 
 
 def get_scenario(name: str) -> Scenario:

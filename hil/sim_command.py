@@ -12,6 +12,8 @@ import argparse
 import json
 import sys
 
+import numpy as np
+
 from firmware_py.controller_config import ConfigError
 from firmware_py.reference import CsvReferenceError
 from hil.run_arguments import add_fault_arguments, add_scenario_arguments, checked_scenario, fault_schedule, outcome
@@ -31,6 +33,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", metavar="PATH", help="write the figures as JSON")
     parser.add_argument("--csv", metavar="PATH", help="write the trace (SI, one row per control period)")
     parser.add_argument("--png", metavar="PATH", help="write a figure: force, error, valve, pressures")
+
+
+_LOOP_CLOSED = [int(s) for s in (BenchState.HOLD, BenchState.ACTIVE, BenchState.FAULT_REACTION,
+                                  BenchState.FAULT_HOLD)]
 
 
 def _fail(message: str) -> int:
@@ -66,6 +72,10 @@ def _table(scenario: Scenario, metrics: dict, seed: SeedFigure | None) -> str:
          f"~{seed.peak_pressure_bar:.0f}" if seed and seed.peak_pressure_bar else "-"),
         ("saturated [%]", ours("saturated_fraction", ".1f", 100.0), "-"),
     ]
+    if "kv_ratio_end" in metrics:
+        rows.append(("k_v / k_vC estimate", ours("kv_ratio_end", ".3f"), "-"))
+    if "plant_factors" in metrics:
+        head += "; plant " + ", ".join(f"{name} x{factor:g}" for name, factor in metrics["plant_factors"].items())
     lines = [head, f"  {'':<20} {'ours':>9}  {seed_head}"]
     lines += [f"  {name:<20} {value:>9}  {theirs}" for name, value, theirs in rows]
     lines += fault_lines(metrics)
@@ -113,6 +123,12 @@ def run(args: argparse.Namespace) -> int:
                                "sample": t.sample, "detail": t.detail} for t in run.trips],
                        faults_injected=list(args.fault) + ([f"file {args.fault_file}"] if args.fault_file else []),
                        driver_timeouts=run.plant_stats["driver_timeouts"])
+        if not np.any(np.isin(run.states, _LOOP_CLOSED)):  # refused: its figures would be the open loop's
+            refusals = [line for line in run.log.splitlines() if "refused" in line]
+            metrics["loop_never_closed"] = refusals[-1].removeprefix("firmware: ") if refusals else "no enable came"
+            for key in ("mean_abs_error_n", "max_abs_error_n", "saturated_fraction"):
+                if metrics.pop(key, None) is not None:
+                    metrics.setdefault("omitted", {})[key] = "the loop never closed"
     seed = _seed_for(scenario, metrics)
     print(_table(scenario, metrics, seed))
     try:

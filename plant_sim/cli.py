@@ -6,7 +6,7 @@ import argparse
 import os
 import sys
 
-from benchio.bench_file import BAR, DEFAULT_BENCH, BenchFileError, load_bench
+from benchio.bench_file import BAR, DEFAULT_BENCH, BenchFileError, load_bench, parse_plant_factors, with_factors
 
 
 def _bench_argument(parser: argparse.ArgumentParser) -> None:
@@ -114,7 +114,7 @@ def _serve_command(args: argparse.Namespace) -> int:
     parent = os.environ.get("FORCE_BENCH_PARENT_PID")
     if parent:
         die_with_parent(int(parent))
-    bench = load_bench(args.bench)
+    bench = with_factors(load_bench(args.bench), parse_plant_factors(args.plant_factor))
     if args.supply_bar is not None:
         if not args.supply_bar > 0.0:
             print(f"error: --supply-bar must be > 0, got {args.supply_bar}", file=sys.stderr)
@@ -219,6 +219,9 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--fault-inbox", metavar="FILE", help="on SIGUSR1, inject the faults of FILE (one "
                                                              "NAME[:PARAMS] per line) from the next period on")
     serve.add_argument("--profile", help="the rig's I/O profile (TOML, profiles/): speak its DBC's frames")
+    serve.add_argument("--plant-factor", action="append", default=[], metavar="NAME=FACTOR",
+                       help="multiply a bench parameter (BenchParameters name, e.g. q_n=0.7) of this plant; "
+                            "repeatable")
     serve.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority in real time (1..99)")
     serve.add_argument("--cpu", type=int, help="pin the plant to this CPU (real time)")
     serve.add_argument("--hot-margin-us", type=float, default=150.0,

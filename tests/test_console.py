@@ -97,6 +97,17 @@ def test_reset_is_offered_only_for_a_latched_fault_whose_cause_is_gone_and_asks_
     assert not pulses[-1].enable  # the firmware wants a fresh Enable edge after a reset
 
 
+def test_the_program_panel_shows_the_loops_corrections_as_the_firmware_sends_them():
+    from dbc.frames import LawAdaptation
+
+    s = station()
+    assert s.view()["corrections"] == ""
+    s.take_frame(LawAdaptation(peak_valley=True, amplitude_gain=0.9561, mean_correction=-120.0))
+    assert s.view()["corrections"] == "peak / valley: gain 0.9561, mean -0.120 kN"
+    s.take_frame(LawAdaptation(kv_ratio=0.6995, kv_adapting=True))
+    assert s.view()["corrections"] == "k_v / k_vC 0.6995 (adapting)"
+
+
 @settings(max_examples=50, deadline=None)
 @given(st.lists(st.floats(-1e6, 1e6), min_size=1, max_size=200))
 def test_a_scope_bucket_is_the_envelope_of_every_sample_since_the_last_update(values):

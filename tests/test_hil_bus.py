@@ -124,6 +124,40 @@ def test_a_fault_on_the_bus_ends_as_it_does_in_process(bus):
     assert run_problems(result.metrics) != []  # the same run, not expected to fault, fails
 
 
+def test_the_adapting_law_reports_its_estimate_on_the_bus_and_the_plain_law_sends_none(bus):
+    """A plant whose valve passes 0.7x its datasheet flow (plant_sim serve --plant-factor): the
+    firmware's LawAdaptation frames carry the estimate, as in process (lockstep: the same run)."""
+    import dataclasses
+
+    scenario = dataclasses.replace(get_scenario("ff-sine-adaptive"), plant_factors=(("q_n", 0.7),))
+    result = run_on_bus(scenario, bus=bus, mode="lockstep", duration_s=1.5, announce=lambda _: None)
+    local = run_scenario(scenario, duration_s=1.5)
+    m = result.metrics
+    assert m["first_out"] == "none" and m["plant_factors"] == {"q_n": 0.7}
+    assert m["kv_ratio_end"] == pytest.approx(0.7, rel=3e-3)
+    assert abs(m["kv_ratio_end"] - local.trace.kv_ratio[-1]) < 1e-3  # the last frame is <= 100 ms old
+    # the bus's F_L is from the DBC's 0.01 bar pressures: 23.0 N against 23.04 N measured in process
+    assert m["mean_abs_error_n"] == pytest.approx(compute_metrics(local.trace, scenario)["mean_abs_error_n"],
+                                                  rel=0.01)
+    plain = run_on_bus(get_scenario("ff-sine"), bus=bus, mode="lockstep", duration_s=0.3, announce=lambda _: None)
+    assert "kv_ratio_end" not in plain.metrics and "plant_factors" not in plain.metrics
+
+
+def test_peak_valley_control_over_the_bus_reports_its_corrections(bus):
+    """The pi's peaks are 4 % high at 1 Hz: the control's gain settles near 1 / 1.046, as the
+    LawAdaptation frames carry it, and the bus trace's last peak and valley are the program's."""
+    from hil.run_arguments import with_program
+
+    scenario, problem = with_program(get_scenario("pi-sine"), str(ROOT / "programs" / "seed-sine-pvc.toml"))
+    assert problem is None
+    result = run_on_bus(scenario, bus=bus, mode="lockstep", duration_s=6.0, announce=lambda _: None)
+    m, trace = result.metrics, result.trace
+    assert m["first_out"] == "none"
+    assert 0.94 < m["amplitude_gain_end"] < 0.97 and abs(m["mean_correction_end_n"]) < 500.0
+    last = trace.f_l[(trace.t >= 4.0) & (trace.t < 5.0)]  # the program's cycle 5 (the trace starts at enable)
+    assert abs(last.max() - 30e3) < 0.005 * 30e3 and abs(last.min() + 30e3) < 0.005 * 30e3
+
+
 def test_a_watchdog_closure_is_reported_with_the_longest_gaps_on_the_bus():
     """The table says how long the bus went without a sample or a command, and that the run failed."""
     from hil.bus_log import BusRecord

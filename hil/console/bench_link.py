@@ -15,7 +15,7 @@ import can
 
 from daq.acquisition import Acquisition
 from dbc import BenchCodec, FrameError
-from dbc.frames import LoopTiming, ProgramStatus, SupervisorStatus
+from dbc.frames import LawAdaptation, LoopTiming, ProgramStatus, SupervisorStatus
 from firmware_py.controller_config import ControllerConfig
 from hil.console.station import Station
 
@@ -31,7 +31,8 @@ class BenchLink(threading.Thread):
         self.bus, self.station, self.lock = bus, station, lock
         self.codec = BenchCodec()
         self.acquisition = Acquisition(config, codec=BenchCodec())
-        self._decoded = {self.codec.frame_id(t) for t in (SupervisorStatus, ProgramStatus, LoopTiming)}
+        self._decoded = {self.codec.frame_id(t)
+                         for t in (SupervisorStatus, ProgramStatus, LoopTiming, LawAdaptation)}
         self._stop_event = threading.Event()
         self.error: Exception | None = None
         self.frames_received = 0

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from daq.channels import column
 from daq.cycle_counter import MeanCrossingCycleCounter
 from dbc import BenchCommand, BenchReference
-from dbc.frames import READINGS, LoopTiming, ProgramStatus, SupervisorStatus
+from dbc.frames import READINGS, LawAdaptation, LoopTiming, ProgramStatus, SupervisorStatus
 from dbc.vocabulary import FIRST_DETECTOR, BenchState, FaultCode
 
 SCOPE_SIGNALS = ("f_ref", "f_feedback", "f_error", "u_v", "x_v", "p_a", "p_b", "p_s", "x_p")
@@ -135,6 +135,7 @@ class Station:
     supervisor: SupervisorStatus | None = None
     program: ProgramStatus | None = None
     timing: LoopTiming | None = None  # the firmware's per-sample processing time (10 Hz)
+    corrections: LawAdaptation | None = None  # the loop's online corrections (10 Hz while one is on)
     first_out: int = 0
     message: str = ""
     samples: int = 0
@@ -276,6 +277,8 @@ class Station:
             self.program = frame
         elif isinstance(frame, LoopTiming):
             self.timing = frame
+        elif isinstance(frame, LawAdaptation):
+            self.corrections = frame
 
     def view(self) -> dict:
         """The station panel as the page shows it."""
@@ -314,5 +317,18 @@ class Station:
             "timing": None if self.timing is None else {
                 "median_us": self.timing.median_us, "p99_us": self.timing.p99_us, "max_us": self.timing.max_us,
                 "deadline_misses": self.timing.deadline_misses},
+            "corrections": self._corrections(),
             "message": self.message,
         }
+
+    def _corrections(self) -> str:
+        """The loop's corrections in words ('' when none is on)."""
+        c = self.corrections
+        if c is None:
+            return ""
+        parts = []
+        if c.peak_valley:
+            parts.append(f"peak / valley: gain {c.amplitude_gain:.4f}, mean {c.mean_correction / 1e3:+.3f} kN")
+        if c.kv_ratio != 1.0 or c.kv_adapting:
+            parts.append(f"k_v / k_vC {c.kv_ratio:.4f}" + (" (adapting)" if c.kv_adapting else " (frozen)"))
+        return "; ".join(parts)

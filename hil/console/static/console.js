@@ -139,6 +139,7 @@ function update(msg) {
   $("program-state").textContent = p ? `${p.state} (id ${p.id})` : "-";
   $("cycles").textContent = p ? p.cycles : 0;
   $("time-left").textContent = p ? (p.time_left_s === 65535 ? "endless" : `${p.time_left_s} s`) : "-";
+  $("corrections").textContent = v.corrections || "none";
   const m = v.meter, k = hello.units[m.signal][1];
   $("meter-signal").textContent = `${m.signal} [${hello.units[m.signal][0]}]`;
   for (const key of ["current", "min", "max", "peak", "valley", "mean", "amplitude"]) {

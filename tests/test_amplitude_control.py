@@ -1,0 +1,144 @@
+"""Peak / valley control of cyclic tests (firmware_py/amplitude_control.py).
+
+Goal (issue 12, part 3): for pi, comp1 and ff, the measured peaks and valleys within 0.5 % of
+the amplitude after at most 10 cycles, on the seed sine (30 kN, 1 Hz) and on a 5 Hz, 20 kN sine.
+The runs are the whole firmware in process playing a program with ``amplitude_control =
+"peak_valley"``; the oracle is the program's own amplitude, from the file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from firmware_py.amplitude_control import AmplitudeControlGains, PeakValleyCompensator
+from firmware_py.program import ProgramFileError, load_program
+from hil.in_process import run_scenario
+from hil.run_arguments import with_program
+from hil.scenarios import get_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+PVC_SINE = ROOT / "programs" / "seed-sine-pvc.toml"
+
+
+def _program(tmp_path, *, amplitude_kn: float, frequency_hz: float, control: str = "peak_valley") -> Path:
+    text = (PVC_SINE.read_text().replace("amplitude_kn = 30.0", f"amplitude_kn = {amplitude_kn}")
+            .replace("frequency_hz = 1.0", f"frequency_hz = {frequency_hz}")
+            .replace('amplitude_control = "peak_valley"', f'amplitude_control = "{control}"'))
+    path = tmp_path / f"sine-{frequency_hz:g}hz-{control}.toml"
+    path.write_text(text)
+    return path
+
+
+def _cycle_errors(law: str, program: Path, *, amplitude: float, frequency: float, cycles: int):
+    """Per cycle of the reference: (peak - A) / A and (valley + A) / A of the measured F_L."""
+    scenario, problem = with_program(get_scenario(f"{law}-sine"), str(program))
+    assert problem is None
+    run = run_scenario(dataclasses.replace(scenario, duration_s=cycles / frequency))
+    assert run.first_out.name == "NONE", run.trips
+    f, n = run.trace.f_l, round(1.0 / frequency / run.trace.dt)
+    windows = [f[i * n:(i + 1) * n] for i in range(cycles)]
+    return (np.array([(w.max() - amplitude) / amplitude for w in windows]),
+            np.array([(w.min() + amplitude) / amplitude for w in windows]))
+
+
+@pytest.mark.parametrize("law", ["pi", "comp1", "ff"])
+@pytest.mark.parametrize("amplitude_kn, frequency_hz", [(30.0, 1.0), (20.0, 5.0)], ids=["seed-sine", "5hz-20kn"])
+def test_peaks_and_valleys_reach_the_program_within_half_a_percent_in_ten_cycles(tmp_path, law, amplitude_kn,
+                                                                                 frequency_hz):
+    """Measured at cycle 10: within 0.05 % for every law and both sines (pi at 5 Hz the slowest:
+    -0.05 % / +0.05 %); without the control the pi's peaks stay 4-5 % out at 1 Hz, 7-10 % at 5 Hz
+    (the 5 Hz one is run here)."""
+    amplitude = amplitude_kn * 1e3
+    peaks, valleys = _cycle_errors(law, _program(tmp_path, amplitude_kn=amplitude_kn, frequency_hz=frequency_hz),
+                                   amplitude=amplitude, frequency=frequency_hz, cycles=11)
+    assert np.all(np.abs(peaks[9:]) <= 0.001) and np.all(np.abs(valleys[9:]) <= 0.001), (peaks, valleys)
+    if law == "pi" and frequency_hz == 5.0:
+        plain_peaks, plain_valleys = _cycle_errors(
+            law, _program(tmp_path, amplitude_kn=amplitude_kn, frequency_hz=frequency_hz, control="off"),
+            amplitude=amplitude, frequency=frequency_hz, cycles=4)
+        assert max(abs(plain_peaks[-1]), abs(plain_valleys[-1])) > 0.03  # what the control corrects
+
+
+# -- the compensator as a small state class -------------------------------------------------------
+def _play(pvc: PeakValleyCompensator, *, cycles: int, n: int, gain: float, offset: float, amplitude: float,
+          start: int = 0, hold: range | None = None):
+    """A plant that answers F_cmd with gain * F_cmd + offset (quasi-static): n samples per cycle."""
+    hold = hold or range(0)
+    for k in range(start, start + cycles * n):
+        f_ref = amplitude * np.sin(2 * np.pi * k / n)
+        if k in hold:
+            pvc.interrupt()
+            continue
+        command, _ = pvc.command(f_ref, 0.0)
+        pvc.observe(k // n, f_ref, gain * command + offset)
+
+
+def test_it_converges_on_a_plant_that_is_off_in_gain_and_offset_with_bounded_rate_limited_steps():
+    gains = AmplitudeControlGains()
+    pvc = PeakValleyCompensator(gains)
+    _play(pvc, cycles=30, n=200, gain=0.9, offset=500.0, amplitude=20e3)
+    assert pvc.g == pytest.approx(1 / 0.9, rel=1e-3)
+    assert pvc.g * 0.0 + pvc.d * 0.9 + 500.0 == pytest.approx(0.0, abs=20.0)  # the mean lands on 0 N
+    assert pvc.corrected_cycles == 28  # every cycle but the first (the start-up's) and the open last
+
+
+def test_a_hold_freezes_it_and_the_interrupted_cycle_does_not_count():
+    pvc = PeakValleyCompensator(AmplitudeControlGains())
+    _play(pvc, cycles=5, n=100, gain=0.95, offset=0.0, amplitude=10e3)
+    assert pvc.corrected_cycles == 3  # cycles 1-3 (cycle 0: the start-up; cycle 4: open)
+    # cycle 5 held from its 40th sample on, the plant wildly off meanwhile (cycle 4 closes at 500)
+    _play(pvc, cycles=1, n=100, gain=0.5, offset=3e3, amplitude=10e3, start=500, hold=range(540, 600))
+    before = (pvc.g, pvc.d, pvc.corrected_cycles)
+    assert before[2] == 4
+    _play(pvc, cycles=1, n=100, gain=0.95, offset=0.0, amplitude=10e3, start=600)
+    assert (pvc.g, pvc.d, pvc.corrected_cycles) == before  # the cycle with a hold in it: not counted
+    _play(pvc, cycles=1, n=100, gain=0.95, offset=0.0, amplitude=10e3, start=700)
+    assert pvc.corrected_cycles == 5  # the first whole cycle after it counts
+
+
+def test_a_stop_taper_still_reaches_zero_newtons():
+    pvc = PeakValleyCompensator(AmplitudeControlGains())
+    _play(pvc, cycles=10, n=100, gain=0.8, offset=2e3, amplitude=10e3)
+    assert pvc.d != 0.0 and pvc.g != 1.0
+    assert pvc.command(0.0, 0.0, scale=0.0) == (0.0, 0.0)  # STOPPED: F_ref = 0, taper scale 0
+    assert pvc.command(1e3, 5e3, scale=0.5) == (pvc.g * 1e3 + 0.5 * pvc.d, pvc.g * 5e3)
+
+
+@settings(max_examples=80, deadline=None)
+@given(responses=st.lists(st.tuples(st.floats(0.3, 3.0), st.floats(-20e3, 20e3)), min_size=2, max_size=12),
+       gain=st.floats(0.05, 1.5), step=st.floats(0.001, 0.5), bound=st.floats(0.01, 1.0))
+def test_every_correction_stays_within_its_bound_and_moves_at_most_its_step(responses, gain, step, bound):
+    pvc = PeakValleyCompensator(AmplitudeControlGains(gain=gain, max_step=step, max_correction=bound))
+    amplitude, n = 10e3, 40
+    for cycle, (plant_gain, offset) in enumerate(responses):
+        g_before = pvc.g
+        for k in range(cycle * n, (cycle + 1) * n):
+            f_ref = amplitude * np.sin(2 * np.pi * k / n)
+            command, _ = pvc.command(f_ref, 0.0)
+            pvc.observe(cycle, f_ref, plant_gain * command + offset)
+        assert abs(pvc.g - 1.0) <= bound * (1 + 1e-12) and abs(pvc.d) <= bound * amplitude * (1 + 1e-12)
+        assert abs(pvc.g - g_before) <= step * (1 + 1e-9)
+
+
+def test_a_new_segment_starts_the_corrections_afresh():
+    pvc = PeakValleyCompensator(AmplitudeControlGains())
+    _play(pvc, cycles=6, n=100, gain=0.9, offset=0.0, amplitude=10e3)
+    assert pvc.g > 1.0
+    _play(pvc, cycles=2, n=100, gain=0.9, offset=0.0, amplitude=20e3, start=600)  # a block of twice the amplitude
+    assert pvc.g == pytest.approx(1.0 + 0.03, abs=0.031)  # reset at the first new cycle, then one step
+
+
+def test_the_program_key_is_checked_by_name(tmp_path):
+    assert load_program(PVC_SINE, dt=1e-3).amplitude_control == "peak_valley"
+    assert load_program(ROOT / "programs" / "seed-sine.toml", dt=1e-3).amplitude_control == "off"
+    bad = tmp_path / "bad.toml"
+    bad.write_text(PVC_SINE.read_text().replace('"peak_valley"', '"peak-valley"'))
+    with pytest.raises(ProgramFileError) as refused:
+        load_program(bad, dt=1e-3)
+    assert refused.value.key == "amplitude_control"
