@@ -20,6 +20,7 @@ SUBCOMMANDS = {
     "faults": ("hil.faults_command", "the fault campaign: every fault, several moments, each law"),
     "fuzz": ("hil.fuzz_command", "fuzz the firmware's frame handler and the valve driver"),
     "console": ("hil.console_command", "the operator's console in the browser (--sim: with a simulated bench)"),
+    "identify": ("hil.identify_command", "commissioning: identify the valve, fluid, friction and load under the supervisor"),
     "report": ("hil.report_command", "the seed's study reproduced and ours beside it: one HTML page"),
 }
 

@@ -271,9 +271,15 @@ def feed_forward(out: Path, quick: bool) -> list[Row]:
     return rows
 
 
+def _not_in_quick(what: str) -> list[Row]:
+    return [Row(what, "ours", "-", "not run in a quick report", "-", "python -m hil report (without --quick) runs it.")]
+
+
 def adaptation(out: Path, quick: bool) -> list[Row]:
+    if quick:
+        return _not_in_quick("ff on a valve off its datasheet, without / with the k_v estimate")
     rows = []
-    for kv in ((0.7,) if quick else (0.7, 1.5)):
+    for kv in (0.7, 1.5):
         plain = run_scenario(dataclasses.replace(get_scenario("ff-sine"), plant_factors=(("q_n", kv),)))
         adaptive_scenario = dataclasses.replace(get_scenario("ff-sine-adaptive"), plant_factors=(("q_n", kv),))
         adaptive = run_scenario(adaptive_scenario)
@@ -292,18 +298,20 @@ def adaptation(out: Path, quick: bool) -> list[Row]:
 
 
 def peak_valley(out: Path, quick: bool) -> list[Row]:
+    if quick:
+        return _not_in_quick("peak / valley control, 30 kN 1 Hz sine")
     rows = []
-    for law in (("pi",) if quick else ("pi", "comp1", "ff")):
+    for law in ("pi", "comp1", "ff"):
         scenario, problem = with_program(get_scenario(f"{law}-sine"), str(PROGRAMS / "seed-sine-pvc.toml"))
-        cycles = 4 if quick else 11
+        cycles = 11
         run = run_scenario(dataclasses.replace(scenario, duration_s=float(cycles)))
         f = run.trace.f_l
         n = round(1.0 / run.trace.dt)
         worst = [max(abs(f[i * n:(i + 1) * n].max() - 30e3), abs(f[i * n:(i + 1) * n].min() + 30e3)) / 30e3
                  for i in range(cycles)]
         rows.append(Row(f"{law}: peak / valley control, 30 kN 1 Hz sine", "ours", "-",
-                        f"worst of peak and valley: cycle 1 {worst[0] * 100:.1f} %, cycle 3 {worst[2] * 100:.2f} %"
-                        + (f", cycle 10 {worst[9] * 100:.2f} %" if cycles > 10 else ""),
+                        f"worst of peak and valley: cycle 1 {worst[0] * 100:.1f} %, cycle 3 {worst[2] * 100:.2f} %, "
+                        f"cycle 10 {worst[9] * 100:.2f} %",
                         "goal: <= 0.5 % after 10 cycles",
                         "amplitude_control.py: a factor and an offset on the reference, corrected per cycle from "
                         "the measured peak and valley (bounded, rate-limited, frozen on hold).", None,
@@ -328,8 +336,9 @@ def _noisy(seed: int = 1):
 
 
 def robustness(out: Path, quick: bool) -> list[Row]:
-    cases = ROBUSTNESS[:1] if quick else ROBUSTNESS
-    laws = ("pi", "ff") if quick else ("pi", "comp1", "comp2", "ff", "ff-adaptive")
+    if quick:
+        return _not_in_quick("robustness of every law: the plant off its datasheet")
+    cases, laws = ROBUSTNESS, ("pi", "comp1", "comp2", "ff", "ff-adaptive")
     table = {}
     for law in laws:
         name = "ff-sine-adaptive" if law == "ff-adaptive" else f"{law}-sine"
@@ -354,9 +363,39 @@ def robustness(out: Path, quick: bool) -> list[Row]:
     return rows
 
 
+IDENTIFY_PLANT = {"q_n": 0.7, "sigma": 0.85, "b_v": 2.0, "k_s": 3.0}  # issue 12's goal plant
+
+
 def identification(out: Path, quick: bool) -> list[Row]:
-    return [Row("commissioning: identify k_v, sigma, the valve's lag, friction, k_s, beta", "ours", "-",
-                "not built yet", "-", "Issue 12 part 1 is open: `hil identify` does not exist yet.")]
+    if quick:
+        return _not_in_quick("commissioning: identify k_v, sigma, the valve's lag, friction, k_s, beta")
+    from benchio.bench_file import with_factors
+    from hil.closed_loop import controller_config_for
+    from hil.identification import CommissioningRecord, identify
+    from hil.identify_command import PROGRAM, SCENARIO, feed_forward_before_and_after
+
+    scenario, _ = with_program(get_scenario(SCENARIO), str(PROGRAM))
+    scenario = dataclasses.replace(scenario, plant_factors=tuple(IDENTIFY_PLANT.items()))
+    run = run_scenario(scenario)
+    if run.first_out.name != "NONE":
+        raise ReportError(f"the identification test latched {run.first_out.name.lower()}")
+    start = int(np.flatnonzero(run.states == 4)[0])
+    ident = identify(CommissioningRecord.of_run(run, start=start), controller_config_for(scenario))
+    truth = with_factors(load_bench(), IDENTIFY_PLANT)
+    true = {"k_va": truth.k_v, "sigma": truth.sigma, "beta": truth.beta, "omega_v": truth.omega_v,
+            "zeta_v": truth.zeta_v, "b_v": truth.b_v, "f_c": truth.f_c, "k_s": truth.k_s, "mass": truth.mass}
+    errors = {name: ident[name].value / value - 1.0 for name, value in true.items()}
+    worst = max(errors, key=lambda n: abs(errors[n]))
+    before, after = feed_forward_before_and_after(ident, IDENTIFY_PLANT, None)
+    plant = ", ".join(f"{n} x{f:g}" for n, f in IDENTIFY_PLANT.items())
+    return [Row(f"commissioning (hil identify) on a plant with {plant}", "ours", "-",
+                "every estimate within " + f"{abs(errors[worst]) * 100:.2f} % (worst: {worst}); ff on that plant "
+                f"{before:.0f} N with the datasheet, {after:.0f} N told the estimates",
+                "goal: within 5 % (omega_v 15 %); ff after identify <= 40 N",
+                "Least squares on the seed's equations over what the firmware measured in a supervised test "
+                "(hil/identification.py). The plant has the model's structure exactly: a rig's model error "
+                "would add to these.", None,
+                {"relative_errors": errors, "ff_before_n": before, "ff_after_n": after})]
 
 
 EXPERIMENTS = (valve_step, bulk_modulus, pi_steps, seed_sines, kvc_study, feed_forward, adaptation, peak_valley,

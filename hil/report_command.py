@@ -10,7 +10,7 @@ import sys
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out/report", help="directory of index.html and its plots "
                                                             "(default %(default)s)")
-    parser.add_argument("--quick", action="store_true", help="a subset, for the test suite (about 30 s)")
+    parser.add_argument("--quick", action="store_true", help="a subset, for the test suite (about 15 s)")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -47,13 +47,16 @@ def _cycle_errors(law: str, program: Path, *, amplitude: float, frequency: float
             np.array([(w.min() + amplitude) / amplitude for w in windows]))
 
 
-@pytest.mark.parametrize("law", ["pi", "comp1", "ff"])
-@pytest.mark.parametrize("amplitude_kn, frequency_hz", [(30.0, 1.0), (20.0, 5.0)], ids=["seed-sine", "5hz-20kn"])
+@pytest.mark.parametrize("law, amplitude_kn, frequency_hz", [
+    ("pi", 30.0, 1.0), ("pi", 20.0, 5.0), ("comp1", 20.0, 5.0), ("ff", 20.0, 5.0),
+], ids=["pi-seed-sine", "pi-5hz-20kn", "comp1-5hz-20kn", "ff-5hz-20kn"])
 def test_peaks_and_valleys_reach_the_program_within_half_a_percent_in_ten_cycles(tmp_path, law, amplitude_kn,
                                                                                  frequency_hz):
     """Measured at cycle 10: within 0.05 % for every law and both sines (pi at 5 Hz the slowest:
     -0.05 % / +0.05 %); without the control the pi's peaks stay 4-5 % out at 1 Hz, 7-10 % at 5 Hz
-    (the 5 Hz one is run here)."""
+    (the 5 Hz one is run here). comp1 and ff on the seed sine (0.01 % and 0.00 % at cycle 10) are
+    in python -m hil report's table, left out here for the suite's time: at 1 Hz the pi converges
+    slowest of the three."""
     amplitude = amplitude_kn * 1e3
     peaks, valleys = _cycle_errors(law, _program(tmp_path, amplitude_kn=amplitude_kn, frequency_hz=frequency_hz),
                                    amplitude=amplitude, frequency=frequency_hz, cycles=11)

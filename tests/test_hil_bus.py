@@ -405,6 +405,7 @@ def test_firmware_on_sigterm_commands_valve_zero_hydraulics_off_and_reports_stop
     (["run", "pi-sine", "--bus", "socketcan:can0"], 3, "can0"),
     (["run", "no-such-scenario"], 2, "unknown scenario"),
     (["run", "pi-sine", "--fault", "specimen_brake@1"], 2, "specimen_brake"),
+    (["run", "ff-sine", "--plant-factor", "qn=0.7"], 2, "--plant-factor 'qn=0.7'"),
 ])
 def test_hil_run_refuses_bad_input_in_one_line_with_its_status(args, status, words):
     result = _hil(*args)

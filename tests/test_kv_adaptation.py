@@ -60,7 +60,7 @@ def test_a_valve_off_its_datasheet_is_tracked_to_the_nominal_figure_after_one_pe
 
 
 def test_on_the_datasheet_valve_the_estimate_stays_at_one_and_the_figure_does_not_change():
-    trace = _run(ADAPTIVE, kv=1.0)
+    trace = run_closed_loop(ADAPTIVE)  # the law alone: the estimate is the law's
     plain = run_closed_loop(get_scenario("ff-sine"))
     assert abs(trace.kv_ratio[-1] - 1.0) < 2e-3
     assert _period_errors(trace)[3] <= 1.05 * _period_errors(plain)[3]
@@ -184,13 +184,12 @@ def _hil(*args):
 
 
 def test_hil_sim_shows_the_plant_factor_and_the_estimate_and_refuses_a_bad_factor():
+    """(a bad factor on the command line: exit 2 naming it, tests/test_identification.py)"""
     done = _hil("sim", "ff-sine-adaptive", "--plant-factor", "q_n=0.7")
     assert done.returncode == 0, done.stderr
     assert "plant q_n x0.7" in done.stdout
     estimate = [line for line in done.stdout.splitlines() if "k_v / k_vC estimate" in line]
     assert estimate and float(estimate[0].split()[-2]) == pytest.approx(0.7, rel=2e-3)
-    refused = _hil("sim", "ff-sine", "--plant-factor", "qn=0.7")
-    assert refused.returncode == 2 and "--plant-factor 'qn=0.7'" in refused.stderr and "Traceback" not in refused.stderr
     for bad, why in (("q_n=-1", "finite and > 0"), ("q_n=x", "not a number"), ("p_s=2", "expected NAME=FACTOR")):
         with pytest.raises(PlantFactorError, match=why):
             parse_plant_factors([bad])

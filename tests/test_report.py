@@ -36,10 +36,10 @@ def _by_start(figures: dict, start: str) -> dict:
 
 def test_the_page_has_a_row_and_a_plot_per_experiment(report):
     out, figures, page = report
-    assert len(re.findall(r"<tr><td>", page)) == len(figures) >= 10
+    assert len(re.findall(r"<tr><td>", page)) == len(figures) >= 9
     plots = re.findall(r'<img src="([^"]+)"', page)
-    assert len(plots) >= 6 and all((out / p).stat().st_size > 5_000 for p in plots)
-    assert "fig. 5.6" in page and "figs. 6.9-6.10" in page and "not built yet" in page
+    assert len(plots) >= 5 and all((out / p).stat().st_size > 5_000 for p in plots)
+    assert "fig. 5.6" in page and "figs. 6.9-6.10" in page and "not run in a quick report" in page
 
 
 def test_the_seeds_figures_are_the_seeds_and_ours_are_the_runs(report):
@@ -53,7 +53,5 @@ def test_the_seeds_figures_are_the_seeds_and_ours_are_the_runs(report):
     kvc = _by_start(figures, "k_vC from")["measured"]
     assert kvc["mean_abs_error_n"]["1.0"] == pytest.approx(753, abs=2)
     assert kvc["saturated_fraction"]["0.5"] > 0.2  # the seed's 0.5x is unstable; ours is in a limit cycle
-    adapt = _by_start(figures, "ff on a valve passing 0.7x")["measured"]
-    assert adapt["plain_n"] > 1000 and adapt["adaptive_n"] < 60 and adapt["kv_ratio"] == pytest.approx(0.7, rel=3e-3)
-    pvc = _by_start(figures, "pi: peak / valley")["measured"]["worst_fraction"]
-    assert pvc[0] > 0.04 and pvc[2] < 0.025  # 5.2 % before the control acts, 1.85 % at cycle 3
+    # the experiments a quick report leaves out say so (the full report: docs/report/index.html)
+    assert _by_start(figures, "ff on a valve off its datasheet")["ours"] == "not run in a quick report"
