@@ -124,11 +124,13 @@ def test_a_fault_on_the_bus_ends_as_it_does_in_process(bus):
     assert run_problems(result.metrics) != []  # the same run, not expected to fault, fails
 
 
-def test_the_adapting_law_reports_its_estimate_on_the_bus_and_the_plain_law_sends_none(bus):
+def test_the_adapting_law_reports_its_estimate_on_the_bus_and_the_plain_law_sends_none():
     """A plant whose valve passes 0.7x its datasheet flow (plant_sim serve --plant-factor): the
-    firmware's LawAdaptation frames carry the estimate, as in process (lockstep: the same run)."""
+    firmware's LawAdaptation frames carry the estimate, as in process (lockstep: the same run).
+    The local bus only: nothing here is SocketCAN's (the VM's time goes to what is)."""
     import dataclasses
 
+    bus = f"local:test-{os.getpid()}-{next(_channels)}"
     scenario = dataclasses.replace(get_scenario("ff-sine-adaptive"), plant_factors=(("q_n", 0.7),))
     result = run_on_bus(scenario, bus=bus, mode="lockstep", duration_s=1.5, announce=lambda _: None)
     local = run_scenario(scenario, duration_s=1.5)
@@ -143,11 +145,13 @@ def test_the_adapting_law_reports_its_estimate_on_the_bus_and_the_plain_law_send
     assert "kv_ratio_end" not in plain.metrics and "plant_factors" not in plain.metrics
 
 
-def test_peak_valley_control_over_the_bus_reports_its_corrections(bus):
+def test_peak_valley_control_over_the_bus_reports_its_corrections():
     """The pi's peaks are 4 % high at 1 Hz: the control's gain settles near 1 / 1.046, as the
-    LawAdaptation frames carry it, and the bus trace's last peak and valley are the program's."""
+    LawAdaptation frames carry it, and the bus trace's last peak and valley are the program's
+    (the local bus only, as the test above)."""
     from hil.run_arguments import with_program
 
+    bus = f"local:test-{os.getpid()}-{next(_channels)}"
     scenario, problem = with_program(get_scenario("pi-sine"), str(ROOT / "programs" / "seed-sine-pvc.toml"))
     assert problem is None
     result = run_on_bus(scenario, bus=bus, mode="lockstep", duration_s=6.0, announce=lambda _: None)

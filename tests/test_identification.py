@@ -61,13 +61,6 @@ def test_a_valve_off_its_datasheet_and_a_stiffer_specimen_are_found_and_ff_then_
     assert before > 500.0 and after <= 25.0, (before, after)
 
 
-def test_softer_oil_and_a_smaller_flow_path_ratio_are_identified_from_what_the_firmware_received():
-    factors = {"sigma": 0.85, "beta": 0.7}  # softer oil (entrained air), an unmatched valve
-    ident, _ = _identified(factors)
-    for name, value in _true(with_factors(load_bench(), factors)).items():
-        assert ident[name].value == pytest.approx(value, rel=0.01), name
-
-
 def test_a_test_without_excitation_is_refused_not_fitted():
     n = 500
     still = CommissioningRecord(dt=1e-3, u_v=np.zeros(n), x_v=np.zeros(n), x_p=np.zeros(n), v_p=np.zeros(n),

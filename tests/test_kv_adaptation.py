@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -178,23 +176,28 @@ def test_a_bad_adaptation_key_is_named(tmp_path, old, new, key):
     assert bad.value.key == key
 
 
-def _hil(*args):
-    return subprocess.run([sys.executable, "-m", "hil", *args], cwd=ROOT, capture_output=True, text=True,
-                          timeout=120)
+def _hil(capsys, *args) -> tuple[int, str]:
+    """``python -m hil ARGS`` in this process (its main, as the console script calls it): status, output."""
+    from hil.__main__ import main
+
+    status = main(list(args))
+    out = capsys.readouterr()
+    return status, out.out + out.err
 
 
-def test_hil_sim_shows_the_plant_factor_and_the_estimate_and_refuses_a_bad_factor():
-    """(a bad factor on the command line: exit 2 naming it, tests/test_identification.py)"""
-    done = _hil("sim", "ff-sine-adaptive", "--plant-factor", "q_n=0.7")
-    assert done.returncode == 0, done.stderr
-    assert "plant q_n x0.7" in done.stdout
-    estimate = [line for line in done.stdout.splitlines() if "k_v / k_vC estimate" in line]
+def test_hil_sim_shows_the_plant_factor_and_the_estimate_and_refuses_a_bad_factor(capsys):
+    """(a bad factor on the command line: exit 2 naming it, tests/test_hil_bus.py)"""
+    status, out = _hil(capsys, "sim", "ff-sine-adaptive", "--plant-factor", "q_n=0.7")
+    assert status == 0, out
+    assert "plant q_n x0.7" in out
+    estimate = [line for line in out.splitlines() if "k_v / k_vC estimate" in line]
     assert estimate and float(estimate[0].split()[-2]) == pytest.approx(0.7, rel=2e-3)
     for bad, why in (("q_n=-1", "finite and > 0"), ("q_n=x", "not a number"), ("p_s=2", "expected NAME=FACTOR")):
         with pytest.raises(PlantFactorError, match=why):
             parse_plant_factors([bad])
     assert parse_plant_factors(["q_n=0.7", "q_n=2", "beta=1.5"]) == {"q_n": pytest.approx(1.4), "beta": 1.5}
-    fixed = _hil("sim", "ff-sine-adaptive", "--fixed-point")
-    assert fixed.returncode == 1
-    assert "LOOP NEVER CLOSED" in fixed.stdout and "gains.ff.kv_adaptation.enabled" in fixed.stdout
-    assert "mean_abs_error_n omitted: the loop never closed" in fixed.stdout
+    status, out = _hil(capsys, "sim", "ff-sine-adaptive", "--fixed-point")
+    assert status == 1
+    assert "LOOP NEVER CLOSED" in out and "gains.ff.kv_adaptation.enabled" in out
+    assert "mean_abs_error_n omitted: the loop never closed" in out
+    assert "FAILED: the loop never closed: refused enable" in out
