@@ -11,15 +11,16 @@ reference's own largest and smallest values are the targets P*, V*; the measured
 P, V. With the target amplitude A* = (P* - V*) / 2, at the cycle's end
 
     e_A = ((P* - V*) - (P - V)) / 2,    e_M = ((P* + V*) - (P + V)) / 2     [N]
-    g <- g + clamp(k e_A / A*, +-s),    d <- d + clamp(k e_M, +-s A*) - (g_new - g_old) M*
+    g <- g + clamp(k e_A / A*, +-s),    d <- d + clamp(k e_M, +-s A*)
 
-(k: ``gain``; s: ``max_step`` per cycle; the -dg M* keeps the mean where the amplitude's
-correction would move it), bounded |g - 1| <= ``max_correction``, |d| <= ``max_correction`` A*;
-and the loop is given
+(k: ``gain``; s: ``max_step`` per cycle), bounded |g - 1| <= ``max_correction``,
+|d| <= ``max_correction`` A*; and the loop is given
 
-    F_cmd = g F_ref + w d,    dF_cmd/dt = g dF_ref/dt
+    F_cmd = g F_ref + w ((1 - g) M* + d),    dF_cmd/dt = g dF_ref/dt
 
-(w: the runner's taper scale, so that a stop still tapers to 0 N). A cycle counts only if the
+that is M* + g (F_ref - M*) + d while the program runs (w = 1): g scales the swing about the
+target mean M* and d alone moves the mean; w is the runner's taper scale, so that a stop still
+tapers to 0 N (F_ref and w both go to 0). A cycle counts only if the
 program ran through all of it from its start (no hold, taper or pause: the corrections are
 frozen then; the partial cycle of a start-up or a resume never counts); a cycle whose targets differ
 from the last one's by more than ``new_segment`` A* starts the corrections afresh (g = 1, d = 0):
@@ -49,6 +50,7 @@ class PeakValleyCompensator:
         self.gains = gains
         self.g = 1.0  # amplitude correction: the factor on F_ref [-]
         self.d = 0.0  # mean correction [N]
+        self.mean = 0.0  # M*: the target mean the factor acts about [N] (the last counted cycle's)
         self.corrected_cycles = 0  # cycles whose peak and valley updated the corrections
         self.last_peak = self.last_valley = None  # the last counted cycle's measured extremes [N]
         self._targets: tuple[float, float] | None = None  # the last counted cycle's (P*, V*)
@@ -82,7 +84,8 @@ class PeakValleyCompensator:
 
     def command(self, f_ref: float, f_ref_rate: float, scale: float = 1.0) -> tuple[float, float]:
         """(F_cmd [N], dF_cmd/dt [N/s]) for the force loop; ``scale``: the runner's taper (1 running)."""
-        return self.g * f_ref + scale * self.d, self.g * f_ref_rate
+        g = self.g
+        return g * f_ref + scale * ((1.0 - g) * self.mean + self.d), g * f_ref_rate
 
     def _update(self, p_star: float, v_star: float, peak: float, valley: float) -> None:
         k, step, bound = self.gains.gain, self.gains.max_step, self.gains.max_correction
@@ -93,14 +96,13 @@ class PeakValleyCompensator:
         last = self._targets
         self._targets = (p_star, v_star)
         if last is not None and max(abs(p_star - last[0]), abs(v_star - last[1])) > self.gains.new_segment * a_star:
-            self.g, self.d = 1.0, 0.0  # a new segment: its own corrections
+            self.g, self.d, self.mean = 1.0, 0.0, m_star  # a new segment: its own corrections
             return
         e_a = ((p_star - v_star) - (peak - valley)) / 2.0
         e_m = ((p_star + v_star) - (peak + valley)) / 2.0
-        g_old = self.g
-        self.g = _clamp(g_old + _clamp(k * e_a / a_star, step), bound, centre=1.0)
-        d = self.d + _clamp(k * e_m, step * a_star) - (self.g - g_old) * m_star
-        self.d = _clamp(d, bound * a_star)
+        self.mean = m_star
+        self.g = _clamp(self.g + _clamp(k * e_a / a_star, step), bound, centre=1.0)
+        self.d = _clamp(self.d + _clamp(k * e_m, step * a_star), bound * a_star)
         self.corrected_cycles += 1
 
 

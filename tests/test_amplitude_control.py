@@ -87,7 +87,7 @@ def test_it_converges_on_a_plant_that_is_off_in_gain_and_offset_with_bounded_rat
     pvc = PeakValleyCompensator(gains)
     _play(pvc, cycles=30, n=200, gain=0.9, offset=500.0, amplitude=20e3)
     assert pvc.g == pytest.approx(1 / 0.9, rel=1e-3)
-    assert pvc.g * 0.0 + pvc.d * 0.9 + 500.0 == pytest.approx(0.0, abs=20.0)  # the mean lands on 0 N
+    assert 0.9 * pvc.command(0.0, 0.0)[0] + 500.0 == pytest.approx(0.0, abs=20.0)  # the mean lands on 0 N
     assert pvc.corrected_cycles == 28  # every cycle but the first (the start-up's) and the open last
 
 
@@ -110,7 +110,7 @@ def test_a_stop_taper_still_reaches_zero_newtons():
     _play(pvc, cycles=10, n=100, gain=0.8, offset=2e3, amplitude=10e3)
     assert pvc.d != 0.0 and pvc.g != 1.0
     assert pvc.command(0.0, 0.0, scale=0.0) == (0.0, 0.0)  # STOPPED: F_ref = 0, taper scale 0
-    assert pvc.command(1e3, 5e3, scale=0.5) == (pvc.g * 1e3 + 0.5 * pvc.d, pvc.g * 5e3)
+    assert pvc.command(1e3, 5e3, scale=0.5) == (pvc.g * 1e3 + 0.5 * ((1 - pvc.g) * pvc.mean + pvc.d), pvc.g * 5e3)
 
 
 @settings(max_examples=80, deadline=None)
@@ -145,3 +145,76 @@ def test_the_program_key_is_checked_by_name(tmp_path):
     with pytest.raises(ProgramFileError) as refused:
         load_program(bad, dt=1e-3)
     assert refused.value.key == "amplitude_control"
+
+
+# -- oracles of one update, from the module's formulas and the gains (not from the code) ---------
+def _one_cycle(pvc, *, cycle: int, n: int, mean: float, amplitude: float, gain: float, offset: float):
+    for k in range(cycle * n, (cycle + 1) * n):
+        f_ref = mean + amplitude * np.sin(2 * np.pi * k / n)
+        command, _ = pvc.command(f_ref, 0.0)
+        pvc.observe(cycle, f_ref, gain * command + offset)
+
+
+def test_the_first_correction_is_the_gain_times_the_cycles_peak_and_valley_errors():
+    """Plant F = 0.98 F_cmd + 150 N about a 20 kN mean: cycle 1's peak and valley give
+    e_A = A* (1 - 0.98) and e_M = M* (1 - 0.98) - 150 N; with k = 0.6 (no clamp: 1.2 % < 3 %)
+    g = 1 + k e_A / A* and d = k e_M; the command is then M* + g (F_ref - M*) + d."""
+    k, mean, amp, n = 0.6, 20e3, 10e3, 400
+    pvc = PeakValleyCompensator(AmplitudeControlGains(gain=k))
+    assert pvc.command(1234.5, 67.0) == (1234.5, 67.0)  # no correction before the first counted cycle
+    for cycle in range(2):
+        _one_cycle(pvc, cycle=cycle, n=n, mean=mean, amplitude=amp, gain=0.98, offset=150.0)
+    pvc.observe(2, mean, 0.0)  # cycle 1 closes
+    peak_star, valley_star = mean + amp, mean - amp * np.sin(2 * np.pi * 0.75)  # sampled: exact at n / 4
+    e_a = (amp - 0.98 * amp)
+    e_m = mean - (0.98 * mean + 150.0)
+    assert pvc.corrected_cycles == 1
+    assert pvc.g == pytest.approx(1.0 + k * e_a / amp, rel=1e-9)
+    assert pvc.d == pytest.approx(k * e_m, rel=1e-9)
+    assert pvc.command(mean + 1e3, 5e3) == (pytest.approx(mean + pvc.g * 1e3 + pvc.d), pytest.approx(pvc.g * 5e3))
+    assert (pvc.last_peak, pvc.last_valley) == (pytest.approx(0.98 * peak_star + 150.0),
+                                                pytest.approx(0.98 * (2 * mean - valley_star) + 150.0))
+
+
+def test_a_large_error_moves_each_correction_by_its_step_only():
+    mean, amp, n = 5e3, 10e3, 400
+    gains = AmplitudeControlGains(gain=0.6, max_step=0.03)
+    pvc = PeakValleyCompensator(gains)
+    for cycle in range(2):
+        _one_cycle(pvc, cycle=cycle, n=n, mean=mean, amplitude=amp, gain=0.5, offset=-4e3)
+    pvc.observe(2, mean, 0.0)
+    assert pvc.g == pytest.approx(1.03, rel=1e-12)  # e_A / A* = 0.5: k 0.5 = 0.3 clamped to 0.03
+    assert pvc.d == pytest.approx(0.03 * amp, rel=1e-12)  # e_M = 6.5 kN: clamped to 300 N
+
+
+def test_about_a_mean_the_amplitude_correction_does_not_move_the_mean():
+    """With only an amplitude error (plant gain 0.9 about its own mean, no offset), the mean the
+    plant sees stays the program's cycle after cycle: d takes back what g adds to M*."""
+    mean, amp, n = 30e3, 10e3, 200
+    pvc = PeakValleyCompensator(AmplitudeControlGains())
+    for cycle in range(25):
+        for k in range(cycle * n, (cycle + 1) * n):
+            f_ref = mean + amp * np.sin(2 * np.pi * k / n)
+            command, _ = pvc.command(f_ref, 0.0)
+            pvc.observe(cycle, f_ref, mean + 0.9 * (command - mean))  # a plant whose gain acts about M*
+        if cycle >= 2:
+            assert pvc.command(mean, 0.0)[0] == pytest.approx(mean, abs=1e-6 * mean)  # the mean is left alone
+            assert abs(pvc.d) < 1e-6 * mean
+    assert pvc.g == pytest.approx(1 / 0.9, rel=1e-3)
+
+
+def test_a_new_segment_restarts_from_no_correction_at_all():
+    pvc = PeakValleyCompensator(AmplitudeControlGains())
+    for cycle in range(6):
+        _one_cycle(pvc, cycle=cycle, n=100, mean=2e3, amplitude=10e3, gain=0.9, offset=300.0)
+    assert pvc.d != 0.0
+    _one_cycle(pvc, cycle=6, n=100, mean=2e3, amplitude=10.5e3, gain=0.9, offset=300.0)  # +5 %: a new segment
+    pvc.observe(7, 0.0, 0.0)
+    assert (pvc.g, pvc.d) == (1.0, 0.0)
+    small = PeakValleyCompensator(AmplitudeControlGains())
+    for cycle in range(6):
+        _one_cycle(small, cycle=cycle, n=100, mean=0.0, amplitude=10e3, gain=0.9, offset=0.0)
+    g = small.g
+    _one_cycle(small, cycle=6, n=100, mean=0.0, amplitude=10.1e3, gain=0.9, offset=0.0)  # +1 %: the same one
+    small.observe(7, 0.0, 0.0)
+    assert small.g != 1.0 and small.g > g
