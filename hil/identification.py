@@ -183,6 +183,13 @@ def fit_valve_lag(rec: CommissioningRecord) -> dict[str, tuple[float, float]]:
     return {"omega_v": (fit.x[0], se[0]), "zeta_v": (fit.x[1], se[1])}
 
 
+def true_parameters(bench) -> dict[str, float]:
+    """A (simulated) plant's own values of the estimated parameters, by estimate name: the oracle."""
+    return {"k_va": bench.k_v, "k_vb": bench.k_vb, "sigma": bench.sigma, "beta": bench.beta,
+            "omega_v": bench.omega_v, "zeta_v": bench.zeta_v, "mass": bench.mass, "b_v": bench.b_v,
+            "f_c": bench.f_c, "k_s": bench.k_s, "b_p": bench.b_p}
+
+
 @dataclass(frozen=True)
 class Identification:
     estimates: tuple[Estimate, ...]

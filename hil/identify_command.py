@@ -74,7 +74,9 @@ def run(args: argparse.Namespace) -> int:
         return _fail(f"identification aborted: {exc}", 1)
     except OSError as exc:
         return _fail(f"cannot write {args.out}: {exc}")
-    true = _true_values(truth) if factors or not args.bus else {}
+    from hil.identification import true_parameters
+
+    true = true_parameters(truth) if factors or not args.bus else {}
     print(_table(ident, true))
     if not args.bus:
         before, after = feed_forward_before_and_after(ident, factors, supply)
@@ -162,12 +164,6 @@ def _on_bus(args, scenario, supply, config, out: Path):
     rec = CommissioningRecord.of_recording(recording, dt=config.dt)
     return dataclasses.replace(rec, **{f.name: getattr(rec, f.name)[start:] for f in dataclasses.fields(rec)
                                        if f.name != "dt"})
-
-
-def _true_values(bench) -> dict[str, float]:
-    return {"k_va": bench.k_v, "k_vb": bench.k_vb, "sigma": bench.sigma, "beta": bench.beta,
-            "omega_v": bench.omega_v, "zeta_v": bench.zeta_v, "mass": bench.mass, "b_v": bench.b_v,
-            "f_c": bench.f_c, "k_s": bench.k_s, "b_p": bench.b_p}
 
 
 def _table(ident, true: dict[str, float]) -> str:

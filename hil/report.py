@@ -371,7 +371,7 @@ def identification(out: Path, quick: bool) -> list[Row]:
         return _not_in_quick("commissioning: identify k_v, sigma, the valve's lag, friction, k_s, beta")
     from benchio.bench_file import with_factors
     from hil.closed_loop import controller_config_for
-    from hil.identification import CommissioningRecord, identify
+    from hil.identification import CommissioningRecord, identify, true_parameters
     from hil.identify_command import PROGRAM, SCENARIO, feed_forward_before_and_after
 
     scenario, _ = with_program(get_scenario(SCENARIO), str(PROGRAM))
@@ -382,8 +382,7 @@ def identification(out: Path, quick: bool) -> list[Row]:
     start = int(np.flatnonzero(run.states == 4)[0])
     ident = identify(CommissioningRecord.of_run(run, start=start), controller_config_for(scenario))
     truth = with_factors(load_bench(), IDENTIFY_PLANT)
-    true = {"k_va": truth.k_v, "sigma": truth.sigma, "beta": truth.beta, "omega_v": truth.omega_v,
-            "zeta_v": truth.zeta_v, "b_v": truth.b_v, "f_c": truth.f_c, "k_s": truth.k_s, "mass": truth.mass}
+    true = {n: v for n, v in true_parameters(truth).items() if n not in ("k_vb", "b_p")}
     errors = {name: ident[name].value / value - 1.0 for name, value in true.items()}
     worst = max(errors, key=lambda n: abs(errors[n]))
     before, after = feed_forward_before_and_after(ident, IDENTIFY_PLANT, None)

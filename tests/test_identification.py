@@ -31,10 +31,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PROGRAM = ROOT / "programs" / "identify.toml"
 
 
-def _true(bench) -> dict[str, float]:
-    return {"k_va": bench.k_v, "k_vb": bench.k_vb, "sigma": bench.sigma, "beta": bench.beta,
-            "omega_v": bench.omega_v, "zeta_v": bench.zeta_v, "mass": bench.mass, "b_v": bench.b_v,
-            "f_c": bench.f_c, "k_s": bench.k_s, "b_p": bench.b_p}
+from hil.identification import true_parameters as _true
 
 
 def _identified(factors: dict[str, float]):
