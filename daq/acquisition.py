@@ -17,8 +17,10 @@ import math
 
 import can
 
+from daq.channels import AMPLITUDE_CONTROL_MODES
 from dbc import BenchCodec, ControllerStatus, FrameError, SampleAssembler, ValveCommand
-from dbc.frames import LawAdaptation, ProgramStatus, SampleIndexUnwrapper, SensorForce, SensorHydraulic, SensorMotion, readings_of
+from dbc.frames import (AmplitudeControl, LawAdaptation, ProgramStatus, SampleIndexUnwrapper, SensorForce, SensorHydraulic,
+                        SensorMotion, readings_of)
 from dbc.vocabulary import BenchState, ProgramState
 from firmware_py.controller_config import ControllerConfig
 from firmware_py.force_loop import feedback_force
@@ -67,8 +69,10 @@ class Acquisition:
             return [("program", (t, ProgramState[frame.state.upper()], frame.program_id, frame.cycles,
                                  frame.time_left_s))]
         if isinstance(frame, LawAdaptation):
-            return [("adaptation", (t, frame.kv_ratio, int(frame.kv_adapting), int(frame.peak_valley),
-                                    frame.amplitude_gain, frame.mean_correction))]
+            return [("adaptation", (t, frame.kv_ratio, int(frame.kv_adapting)))]
+        if isinstance(frame, AmplitudeControl):
+            return [("amplitude_control", (t, AMPLITUDE_CONTROL_MODES.index(frame.mode) + 1, frame.amplitude_gain,
+                                           frame.mean_correction, frame.phase_lead))]
         return []
 
     def finish(self) -> list[tuple[str, tuple]]:

@@ -57,12 +57,19 @@ PROGRAM = (
 )
 
 ADAPTATION = (
-    Channel("t", "second", "f8", "bus time of the LawAdaptation frame (10 Hz while a correction is on)"),
+    Channel("t", "second", "f8", "bus time of the LawAdaptation frame (10 Hz while the ff law adapts k_v)"),
     Channel("kv_ratio", "dimensionless", "f8", "the ff law's estimate of k_v / k_vC, scaling the compensator"),
     Channel("kv_adapting", "", "u1", "1: the estimate was being updated (else frozen)"),
-    Channel("peak_valley", "", "u1", "1: the program has peak / valley control (the next two are its corrections)"),
-    Channel("amplitude_gain", "dimensionless", "f8", "peak / valley control: the factor on the reference"),
-    Channel("mean_correction", "newton", "f8", "peak / valley control: the force added to the reference"),
+)
+
+AMPLITUDE_CONTROL_MODES = ("peak_valley", "amplitude_phase")  # the table's mode: 1, 2
+
+AMPLITUDE_CONTROL = (
+    Channel("t", "second", "f8", "bus time of the AmplitudeControl frame (10 Hz while the program has one)"),
+    Channel("mode", "", "u1", "1: peak / valley control, 2: amplitude and phase control (sines)"),
+    Channel("amplitude_gain", "dimensionless", "f8", "the factor on the reference's swing about its mean"),
+    Channel("mean_correction", "newton", "f8", "the force added to the reference's mean"),
+    Channel("phase_lead", "radian", "f8", "amplitude and phase control: the lead given to the reference's sine"),
 )
 
 CYCLES = (
@@ -83,7 +90,8 @@ EVENTS = (
 )
 
 TABLES: dict[str, tuple[Channel, ...]] = {
-    "samples": SAMPLES, "status": STATUS, "program": PROGRAM, "adaptation": ADAPTATION, "cycles": CYCLES,
+    "samples": SAMPLES, "status": STATUS, "program": PROGRAM, "adaptation": ADAPTATION,
+    "amplitude_control": AMPLITUDE_CONTROL, "cycles": CYCLES,
     "events": EVENTS,
 }
 

@@ -41,6 +41,7 @@ from dbc.errors import (
 from dbc.frames import (
     READINGS,
     SENSOR_FRAME_TYPES,
+    AmplitudeControl,
     BenchCommand,
     BenchReference,
     ControllerStatus,
@@ -134,9 +135,12 @@ LAYOUTS = {
     LawAdaptation: ("LawAdaptation", (
         ("kv_ratio", "KvRatio", SI),
         ("kv_adapting", "KvAdapting", BOOL),
-        ("peak_valley", "PeakValleyActive", BOOL),
+    )),
+    AmplitudeControl: ("AmplitudeControl", (
+        ("mode", "AmplitudeControlMode", CHOICE),
         ("amplitude_gain", "AmplitudeGain", SI),
         ("mean_correction", "MeanCorrection", SI),
+        ("phase_lead", "PhaseLead", SI),
     )),
     BenchCommand: ("BenchCommand", (
         ("enable", "Enable", BOOL),

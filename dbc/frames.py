@@ -164,14 +164,21 @@ class LoopTiming:
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class LawAdaptation:
-    """Controller -> bench PC (frame LawAdaptation), 10 Hz while a correction is on: the ff law's
-    k_v estimate and a program's peak / valley control."""
+    """Controller -> bench PC (frame LawAdaptation), 10 Hz while the ff law adapts its k_v."""
 
     kv_ratio: float = 1.0  # the k_v / k_vC estimate in use [-]
     kv_adapting: bool = False  # updated in the last control step (else frozen)
-    peak_valley: bool = False  # the program playing has peak / valley control
-    amplitude_gain: float = 1.0  # its factor on the reference [-]
-    mean_correction: float = 0.0  # its force added to the reference [N]
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class AmplitudeControl:
+    """Controller -> bench PC (frame AmplitudeControl), 10 Hz while the program playing has an
+    amplitude control (firmware_py/amplitude_control.py)."""
+
+    mode: str  # "peak_valley" | "amplitude_phase"
+    amplitude_gain: float = 1.0  # the factor on the reference's swing [-]
+    mean_correction: float = 0.0  # the force added to its mean [N]
+    phase_lead: float = 0.0  # amplitude_phase: the lead given to its sine [rad]
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -224,6 +231,6 @@ class BenchReference:
 
 
 FRAME_TYPES = (ValveCommand, SensorHydraulic, SensorMotion, SensorForce, HydraulicCommand,
-               ControllerStatus, SupervisorStatus, LoopTiming, LawAdaptation, ProgramStatus, BenchCommand,
-               BenchReference)
+               ControllerStatus, SupervisorStatus, LoopTiming, LawAdaptation, AmplitudeControl, ProgramStatus,
+               BenchCommand, BenchReference)
 SENSOR_FRAME_TYPES = (SensorHydraulic, SensorMotion, SensorForce)

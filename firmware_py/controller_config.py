@@ -98,15 +98,20 @@ AMPLITUDE_CONTROL_KEYS = (
     Key("amplitude_control.max_step_fraction", low=0.0, high=0.5, low_open=True, default=0.03),
     Key("amplitude_control.max_correction_fraction", low=0.0, high=1.0, low_open=True, default=0.3),
     Key("amplitude_control.new_segment_fraction", low=0.0, high=1.0, low_open=True, default=0.02),
+    Key("amplitude_control.max_phase_step_deg", scale=math.pi / 180.0, low=0.0, high=math.pi / 2.0, low_open=True,
+        default=5.0),
+    Key("amplitude_control.max_phase_deg", scale=math.pi / 180.0, low=0.0, high=math.pi, low_open=True, default=60.0),
 )
 
 
 def amplitude_control_from_flat(flat: dict, fail) -> AmplitudeControlGains:
-    """The peak / valley control's gains of a flattened controller file (``amplitude_control.*``)."""
+    """The amplitude controls' gains of a flattened controller file (``amplitude_control.*``)."""
     v = check(flat, AMPLITUDE_CONTROL_KEYS, fail, prefix="amplitude_control.")
     return AmplitudeControlGains(gain=v["amplitude_control.gain"], max_step=v["amplitude_control.max_step_fraction"],
                                  max_correction=v["amplitude_control.max_correction_fraction"],
-                                 new_segment=v["amplitude_control.new_segment_fraction"])
+                                 new_segment=v["amplitude_control.new_segment_fraction"],
+                                 max_phase_step=v["amplitude_control.max_phase_step_deg"],
+                                 max_phase=v["amplitude_control.max_phase_deg"])
 
 
 def kv_adaptation_from_flat(flat: dict, fail) -> KvAdaptation:
@@ -329,8 +334,9 @@ def _validate(config: ControllerConfig) -> None:
     if not isinstance(config.amplitude_control, AmplitudeControlGains):
         raise ConfigError("amplitude_control", "must be an AmplitudeControlGains")
     pvc = config.amplitude_control
-    for spec, value in zip(AMPLITUDE_CONTROL_KEYS, (pvc.gain, pvc.max_step, pvc.max_correction, pvc.new_segment)):
-        spec.si(value, lambda name, problem: ConfigError(name, problem))
+    for spec, value in zip(AMPLITUDE_CONTROL_KEYS, (pvc.gain, pvc.max_step, pvc.max_correction, pvc.new_segment,
+                                                    pvc.max_phase_step, pvc.max_phase)):
+        spec.si(value / spec.scale, lambda name, problem: ConfigError(name, problem))
     if not isinstance(config.limits, SensorLimits):
         raise ConfigError("limits", "must be a SensorLimits")
     if not isinstance(config.safety, SafetyConfig):

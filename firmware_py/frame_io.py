@@ -49,6 +49,7 @@ from dbc.frames import (
     SAMPLE_INDEX_MODULO,
     SENSOR_FRAME_TYPES,
     TIME_LEFT_ENDLESS,
+    AmplitudeControl,
     HydraulicCommand,
     LawAdaptation,
     LoopTiming,
@@ -443,25 +444,27 @@ class FirmwareFrames:
         timing = LoopTiming(median_us=min(4095, round(t.quantile(0.5) * 1e6)),
                             p99_us=min(4095, round(t.quantile(0.99) * 1e6)),
                             max_us=min(4095, round(t.max_s * 1e6)), deadline_misses=min(65535, t.late))
-        adaptation = self._law_adaptation()
+        corrections = [c for c in (self._law_adaptation(), self._amplitude_control()) if c is not None]
         return ([self._encode(timing), self._encode(self._program_status())]
-                + ([self._encode(adaptation)] if adaptation is not None else [])
+                + [self._encode(c) for c in corrections]
                 + ([self._power_command()] if self._commands_power() else []))
 
     def _law_adaptation(self) -> LawAdaptation | None:
-        """The loop's corrections (law ff with kv_adaptation on; a program with peak / valley
-        control), else None (not sent)."""
+        """The ff law's k_v estimate while kv_adaptation is on, else None (not sent)."""
         sup = self.sup
-        cfg, controller, amplitude = sup.config, sup.controller, sup.amplitude
-        adapts = cfg.law == "ff" and cfg.kv_adaptation.enabled
-        if not adapts and amplitude is None:
+        if not (sup.config.law == "ff" and sup.config.kv_adaptation.enabled):
             return None
-        return LawAdaptation(
-            kv_ratio=getattr(controller, "kv_ratio", 1.0),
-            kv_adapting=adapts and bool(getattr(controller, "kv_updated", False)) and sup.machine.loop_closed,
-            peak_valley=amplitude is not None,
-            amplitude_gain=1.0 if amplitude is None else amplitude.g,
-            mean_correction=0.0 if amplitude is None else _clip(amplitude.d, 150e3))
+        controller = sup.controller
+        return LawAdaptation(kv_ratio=getattr(controller, "kv_ratio", 1.0),
+                             kv_adapting=bool(getattr(controller, "kv_updated", False)) and sup.machine.loop_closed)
+
+    def _amplitude_control(self) -> AmplitudeControl | None:
+        """The program's amplitude control while it has one, else None (not sent)."""
+        amplitude = self.sup.amplitude
+        if amplitude is None:
+            return None
+        return AmplitudeControl(mode=amplitude.mode, amplitude_gain=amplitude.g,
+                                mean_correction=_clip(amplitude.d, 150e3), phase_lead=amplitude.phase)
 
     def _program_status(self) -> ProgramStatus:
         runner = self.sup.runner

@@ -6,7 +6,8 @@ A program file (TOML, force in kN, time in s, frequency in Hz; ``programs/*.toml
     name = "block fatigue"
     description = "..."
     amplitude_control = "off"     # "peak_valley": cycle by cycle, the firmware brings the measured
-                                  # peaks and valleys to the program's (amplitude_control.py)
+                                  # peaks and valleys to the program's; "amplitude_phase" (sines
+                                  # only): the response's amplitude, phase and mean (amplitude_control.py)
     [parameters]                  # optional: set by the bench PC (BenchReference) at start
     amplitude_kn = 30.0           # a segment key given as the string "amplitude" takes it
     frequency_hz = 1.0            # ... "frequency"
@@ -61,7 +62,7 @@ from firmware_py.reference import CsvReferenceError, _read_history, interpolate_
 SEGMENT_TYPES = ("step", "ramp", "dwell", "cyclic", "sweep", "profile")
 SHAPES = ("sine", "triangle", "square")
 END_ACTIONS = ("continue", "hold", "stop")
-AMPLITUDE_CONTROLS = ("off", "peak_valley")  # a program's amplitude control (firmware_py/amplitude_control.py)
+AMPLITUDE_CONTROLS = ("off", "peak_valley", "amplitude_phase")  # a program's amplitude control (firmware_py/amplitude_control.py)
 PARAMETERS = {"amplitude": "amplitude_kn", "frequency": "frequency_hz", "offset": "offset_kn"}
 
 
@@ -168,7 +169,7 @@ class Program:
     dt: float
     blocks: tuple[Block, ...]
     parameters: dict[str, float] = field(default_factory=dict)  # SI defaults, by parameter name
-    amplitude_control: str = "off"  # "peak_valley": the firmware corrects peaks and valleys per cycle
+    amplitude_control: str = "off"  # AMPLITUDE_CONTROLS: the firmware's per-cycle correction
     _starts: tuple[int, ...] = field(init=False, repr=False)  # program position of each block
 
     def __post_init__(self) -> None:
@@ -381,6 +382,7 @@ def _compile(path: Path, data: dict, histories: dict[str, tuple], dt: float, ove
     params = {name: p[f"parameters.{key}"] for name, key in PARAMETERS.items() if p[f"parameters.{key}"] is not None}
     overrides = {k: float(v) for k, v in overrides.items() if k in params}
     blocks: list[Block] = []
+    placed: list[tuple[str, Segment]] = []  # (its key, the segment)
     items = data.get("segment", [])
     if not isinstance(items, list) or not all(isinstance(t, dict) for t in items):
         raise fail("segment", "must be an array of tables ([[segment]])")
@@ -388,6 +390,7 @@ def _compile(path: Path, data: dict, histories: dict[str, tuple], dt: float, ove
         where = f"segment[{i}]"
         if table.get("type") != "block":
             blocks.append(Block((_segment(path, where, table, dt, params, overrides, histories),), 1, "continue"))
+            placed.append((where, blocks[-1].segments[0]))
             continue
         b = check({k: v for k, v in table.items() if k != "segment"},
                   (Key("type", choices=("block",)), Key("repeat", low=1, high=1e9, integer=True, default=1),
@@ -401,11 +404,17 @@ def _compile(path: Path, data: dict, histories: dict[str, tuple], dt: float, ove
         if any(s.type == "block" for s in segments):
             raise fail(f"{where}.segment", "blocks do not nest")
         blocks.append(Block(segments, b["repeat"], b["end"]))
+        placed.extend((f"{where}.segment[{j}]", s) for j, s in enumerate(segments))
     if not blocks:
         raise fail("segment", "a program needs at least one segment")
     for b, block in enumerate(blocks[:-1]):
         if block.one is None:
             raise fail(f"segment[{b}]", "an endless cyclic segment (cycles = 0) must be the program's last")
+    if head["amplitude_control"] == "amplitude_phase":
+        for where, segment in placed:
+            if segment.type in ("cyclic", "sweep") and segment.shape != "sine":
+                raise fail(f"{where}.shape", f"'{segment.shape}': amplitude_control = \"amplitude_phase\" "
+                           "controls sines only (\"peak_valley\" takes any shape)")
     return Program(id=head["id"], name=head["name"] or path.stem, description=head["description"],
                    dt=dt, blocks=tuple(blocks), parameters={**params, **overrides},
                    amplitude_control=head["amplitude_control"])

@@ -28,7 +28,7 @@ from operator import attrgetter, lt
 from dbc.frames import BenchCommand, BenchReference
 from dbc.vocabulary import BenchState, FaultCode, PowerLevel, ProgramState, RefusalReason, Request, TripAction
 from firmware_py import detectors as det
-from firmware_py.amplitude_control import PeakValleyCompensator
+from firmware_py.amplitude_control import AmplitudePhaseController, PeakValleyCompensator
 from firmware_py.bench_states import BenchStateMachine, Event
 from firmware_py.controller_config import UNTUNED_FEEDBACK, ControllerConfig
 from firmware_py.force_loop import FAULT_NONE, ControlOutput, SensorSample, feedback_force
@@ -66,6 +66,15 @@ def required_readings(law: str, switch: str, feedback: str) -> int:
         if switch == "spool":
             names.append("x_v")
     return det.mask(*names)
+
+
+def _amplitude_control(kind: str, config: ControllerConfig) -> PeakValleyCompensator | AmplitudePhaseController | None:
+    """A program's amplitude control (firmware_py/program.py AMPLITUDE_CONTROLS), None for "off"."""
+    if kind == "peak_valley":
+        return PeakValleyCompensator(config.amplitude_control)
+    if kind == "amplitude_phase":
+        return AmplitudePhaseController(config.amplitude_control, config.dt)
+    return None
 
 
 @dataclass(frozen=True, slots=True)
@@ -122,7 +131,7 @@ class Supervisor:
         self.controller = None
         self.programs = ProgramLibrary() if programs is None else programs  # the test programs, by id
         self.runner: ProgramRunner | None = None  # what ACTIVE plays
-        self.amplitude: PeakValleyCompensator | None = None  # the runner's peak / valley control
+        self.amplitude: PeakValleyCompensator | AmplitudePhaseController | None = None  # the program's amplitude control
         self.program_id = 0  # the runner's program file id (0: a reference the bench PC shaped)
         self._selection: tuple | None = None  # the bench PC's selection the runner plays
         self.bench_reference = BenchReference(amplitude=0.0, frequency=1.0, offset=0.0)
@@ -134,8 +143,11 @@ class Supervisor:
         self._saturated_prev = False
         self.last_output: ControlOutput | None = None
         self.last_force = 0.0
-        self.f_ref = 0.0
+        self.f_ref = 0.0  # what the force loop is given [N] (the program's, amplitude-controlled)
         self._f_ref_rate = 0.0
+        self.f_program = 0.0  # the program's own F_ref [N] (before the amplitude control): the one to track
+        self.f_program_rate = 0.0  # its rate [N/s]
+        self._uncorrected: tuple[float, float] | None = None
         self._requested = S.DISABLED
         self._request_cmd: BenchCommand | None = None
         self._blocked: BenchState | None = None  # a refused (or reset) request, until it changes
@@ -347,7 +359,10 @@ class Supervisor:
         x.force_control = x.loop_closed and not self.position_hold
         x.tracking = state in _TRACKING and not self.position_hold
         x.powered = x.loop_closed or x.power != PowerLevel.OFF
+        self._uncorrected = None
         self.f_ref, self._f_ref_rate = self._setpoint(x.f_fb) if x.loop_closed else (0.0, 0.0)
+        self.f_program, self.f_program_rate = (self.f_ref, self._f_ref_rate) if self._uncorrected is None \
+            else self._uncorrected
         x.f_ref = self.f_ref
         x.tracking_error = abs(x.f_ref - x.f_fb)
 
@@ -359,8 +374,9 @@ class Supervisor:
                 return self.runner.step()
             runner = self.runner
             f_ref, rate = runner.step()
+            self._uncorrected = (f_ref, rate)
             if runner.state == ProgramState.RUNNING:
-                amplitude.observe(runner.cycles, f_ref, f_measured)
+                amplitude.observe(runner.cycles, f_ref, f_measured, rate)
             else:
                 amplitude.interrupt()
             return amplitude.command(f_ref, rate, runner.scale)
@@ -496,8 +512,7 @@ class Supervisor:
                 self.runner.resume()
         else:
             self.runner = ProgramRunner(program, f_start=self.hold_force, taper_s=self.config.safety.stop_taper_s)
-            self.amplitude = (PeakValleyCompensator(self.config.amplitude_control)
-                              if getattr(program, "amplitude_control", "off") == "peak_valley" else None)
+            self.amplitude = _amplitude_control(getattr(program, "amplitude_control", "off"), self.config)
             self.program_id = cmd.scenario_id if cmd.reference_mode == "scenario" else 0
             self._selection = selection
         self.machine.fire(Event.ACTIVATE, now)

@@ -14,7 +14,7 @@ import can
 import numpy as np
 
 from dbc import BenchCodec, FrameError, SampleAssembler, TransducerSample, ValveCommand
-from dbc.frames import LawAdaptation, SampleIndexUnwrapper, SensorForce, SensorHydraulic, SensorMotion
+from dbc.frames import AmplitudeControl, LawAdaptation, SampleIndexUnwrapper, SensorForce, SensorHydraulic, SensorMotion
 from hil.busload import bus_load, frame_bits_worst_case
 from firmware_py.controller_config import ControllerConfig
 from firmware_py.force_loop import feedback_force
@@ -37,7 +37,7 @@ class BusRecord:
     repeats: int  # samples published again (lockstep, while the answer was awaited)
     first_enabled: int | None  # the sample the loop started at
     kv_ratio: float | None = None  # the last LawAdaptation's k_v / k_vC estimate (None: none was sent)
-    amplitude: tuple[float, float] | None = None  # its peak / valley corrections (gain, mean [N]), if on
+    amplitude: AmplitudeControl | None = None  # the last AmplitudeControl frame (None: none was sent)
 
     def latencies_s(self) -> np.ndarray:
         keys = [k for k in self.commands if k in self.sample_time]
@@ -105,7 +105,8 @@ def read_record(messages: list[can.Message], codec: BenchCodec | None = None) ->
             other_bits += frame_bits
             if isinstance(frame, LawAdaptation):
                 kv_ratio = frame.kv_ratio
-                amplitude = (frame.amplitude_gain, frame.mean_correction) if frame.peak_valley else None
+            elif isinstance(frame, AmplitudeControl):
+                amplitude = frame
     return BusRecord(samples=samples, sample_time=sample_time, commands=commands, command_time=command_time,
                      frames=len(messages), loop_bits=bits, other_bits=other_bits, frame_errors=errors,
                      repeats=repeats, first_enabled=first_enabled, kv_ratio=kv_ratio,

@@ -19,6 +19,7 @@ a failed one (the CLI exits non-zero).
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import sys
@@ -248,9 +249,12 @@ def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "loc
     )
     if record.kv_ratio is not None and cfg.law == "ff" and cfg.kv_adaptation.enabled:
         metrics["kv_ratio_end"] = round(record.kv_ratio, 4)  # as the bus carried it (LawAdaptation)
-    if record.amplitude is not None:
-        metrics["amplitude_gain_end"] = round(record.amplitude[0], 4)
-        metrics["mean_correction_end_n"] = round(record.amplitude[1], 1)
+    if record.amplitude is not None:  # as the bus carried them (AmplitudeControl)
+        metrics["amplitude_control"] = record.amplitude.mode
+        metrics["amplitude_gain_end"] = round(record.amplitude.amplitude_gain, 4)
+        metrics["mean_correction_end_n"] = round(record.amplitude.mean_correction, 1)
+        if record.amplitude.mode == "amplitude_phase":
+            metrics["phase_lead_end_deg"] = round(math.degrees(record.amplitude.phase_lead), 3)
     if latencies.size:
         metrics.update(latency_ms_median=round(float(np.median(latencies)), 4),
                        latency_ms_p99=round(float(np.percentile(latencies, 99)), 4),

@@ -159,8 +159,10 @@ def run_in_process(config: ControllerConfig, bench: BenchParameters, *, command:
                       last.u_v if last.enable else 0.0))
         out = sup.last_output if sup.machine.loop_closed else None
         f_fb = sup.last_force
-        rows.append((k * rig.dt, sup.f_ref, sup._f_ref_rate, truth.p_a * area_a - truth.p_b * area_b, truth.f_cell,
-                     f_fb, sup.f_ref - f_fb if out is not None else 0.0, u_v,
+        # the program's reference (before its amplitude control, as the bus run scores it)
+        f_ref, f_ref_rate = sup.f_program, sup.f_program_rate
+        rows.append((k * rig.dt, f_ref, f_ref_rate, truth.p_a * area_a - truth.p_b * area_b, truth.f_cell,
+                     f_fb, f_ref - f_fb if out is not None else 0.0, u_v,
                      out.u_v if out is not None else 0.0, out.u_unsat if out is not None else 0.0,
                      truth.x_v, truth.x_p, truth.v_p, truth.p_a, truth.p_b, truth.p_s, truth.q_a,
                      out.q_ref if out is not None else 0.0, out.q_ff if out is not None else 0.0,

@@ -74,3 +74,19 @@ def compute_metrics(trace: Trace, scenario: Scenario, *, loop_ended_at_s: float 
     if omitted:
         metrics["omitted"] = omitted
     return metrics
+
+
+def sine_response_per_cycle(f: np.ndarray, dt: float, *, amplitude: float, frequency: float,
+                            mean: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per whole cycle of the sine M + A sin(2 pi f t) (t = 0 at ``f[0]``): the measured force's
+    fundamental against it, (amplitude ratio - 1 [-], phase lead [deg]), and the mean |F - the sine| [N]."""
+    n = round(1.0 / frequency / dt)
+    theta = 2.0 * np.pi * frequency * np.arange(len(f)) * dt
+    sine = mean + amplitude * np.sin(theta)
+    cycles = len(f) // n
+    ratio, lead, error = np.empty(cycles), np.empty(cycles), np.empty(cycles)
+    for c in range(cycles):
+        w = slice(c * n, (c + 1) * n)
+        z = 2.0 / n * np.sum((f[w] - mean) * np.exp(-1j * theta[w])) * 1j  # B sin(theta + psi) -> B e^(j psi)
+        ratio[c], lead[c], error[c] = abs(z) / amplitude - 1.0, np.degrees(np.angle(z)), np.mean(np.abs(f[w] - sine[w]))
+    return ratio, lead, error

@@ -27,7 +27,7 @@ import numpy as np
 from benchio.bench_file import BAR, load_bench
 from hil.closed_loop import Trace, run_closed_loop
 from hil.in_process import run_scenario
-from hil.metrics import compute_metrics
+from hil.metrics import compute_metrics, sine_response_per_cycle
 from hil.run_arguments import with_program
 from hil.scenarios import SEED_FIGURES, Scenario, get_scenario
 
@@ -319,6 +319,29 @@ def peak_valley(out: Path, quick: bool) -> list[Row]:
     return rows
 
 
+def amplitude_phase(out: Path, quick: bool) -> list[Row]:
+    if quick:
+        return _not_in_quick("amplitude and phase control, 30 kN 1 Hz sine")
+    rows = []
+    for law in ("pi", "comp1", "ff"):
+        runs = {}
+        for program, cycles in (("seed-sine-apc", 11), ("seed-sine", 3)):
+            scenario, problem = with_program(get_scenario(f"{law}-sine"), str(PROGRAMS / f"{program}.toml"))
+            run = run_scenario(dataclasses.replace(scenario, duration_s=float(cycles)))
+            runs[program] = sine_response_per_cycle(run.trace.f_l, run.trace.dt, amplitude=30e3, frequency=1.0)
+        (ratio, lead, error), (plain_ratio, plain_lead, plain_error) = runs["seed-sine-apc"], runs["seed-sine"]
+        rows.append(Row(f"{law}: amplitude / phase control, 30 kN 1 Hz sine", "ours", "-",
+                        f"cycle 10: amplitude {ratio[9] * 100:+.3f} %, phase {lead[9]:+.3f} deg, mean |error| "
+                        f"{_n(error[9])} (without: {plain_ratio[2] * 100:+.2f} %, {plain_lead[2]:+.2f} deg, "
+                        f"{_n(plain_error[2])})",
+                        "goal: the fundamental within 0.5 % and 0.5 deg after 10 cycles",
+                        "amplitude_control.py: the sine's factor, phase lead and offset, corrected per cycle from "
+                        "the response's fundamental; what is left of the error is the response's harmonics.", None,
+                        {"amplitude_ratio_error": list(ratio), "phase_lead_deg": list(lead),
+                         "mean_abs_error_n": list(error), "without_mean_abs_error_n": float(plain_error[2])}))
+    return rows
+
+
 ROBUSTNESS = (("beta", 0.5), ("beta", 1.5), ("mass", 2.0), ("k_s", 0.5), ("k_s", 2.0), ("q_n", 0.7),
               ("q_n", 1.5), ("noise", 1.0))
 # "noise" x1: seeded Gaussian noise on every reading the law uses (sigma 0.5 bar on the pressures,
@@ -398,7 +421,7 @@ def identification(out: Path, quick: bool) -> list[Row]:
 
 
 EXPERIMENTS = (valve_step, bulk_modulus, pi_steps, seed_sines, kvc_study, feed_forward, adaptation, peak_valley,
-               robustness, identification)
+               amplitude_phase, robustness, identification)
 
 
 def run_report(out: Path | str, *, quick: bool = False, announce=print) -> list[Row]:

@@ -57,8 +57,10 @@ def _table(m: dict) -> str:
         ("state at end", f"{m['firmware_state']}, first-out fault {m['first_out']}"),
     ]
     if "amplitude_gain_end" in m:
-        rows.insert(8, ("peak / valley", f"gain {m['amplitude_gain_end']:.4f}, mean correction "
-                                         f"{m['mean_correction_end_n']:.0f} N (the corrections at the end)"))
+        lead = f", phase lead {m['phase_lead_end_deg']:+.2f} deg" if "phase_lead_end_deg" in m else ""
+        rows.insert(8, (m["amplitude_control"].replace("_", " / "),
+                        f"gain {m['amplitude_gain_end']:.4f}{lead}, mean correction "
+                        f"{m['mean_correction_end_n']:.0f} N (the corrections at the end)"))
     if "kv_ratio_end" in m:
         rows.insert(8, ("k_v / k_vC", f"{m['kv_ratio_end']:.4f} (the law's estimate, LawAdaptation)"))
     if "plant_factors" in m:

@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from firmware_py.amplitude_control import AmplitudeControlGains, PeakValleyCompensator
+from firmware_py.amplitude_control import AmplitudeControlGains, AmplitudePhaseController, PeakValleyCompensator
 from firmware_py.program import ProgramFileError, load_program
 from hil.in_process import run_scenario
 from hil.run_arguments import with_program
@@ -218,3 +218,186 @@ def test_a_new_segment_restarts_from_no_correction_at_all():
     _one_cycle(small, cycle=6, n=100, mean=0.0, amplitude=10.1e3, gain=0.9, offset=0.0)  # +1 %: the same one
     small.observe(7, 0.0, 0.0)
     assert small.g != 1.0 and small.g > g
+
+
+# -- amplitude and phase control of sines (AmplitudePhaseController) -------------------------------
+APC_SINE = ROOT / "programs" / "seed-sine-apc.toml"
+
+
+def _fundamentals(law: str, program: Path, *, amplitude: float, frequency: float, cycles: int):
+    """Per cycle of the program's sine: the measured F_L's fundamental against it (amplitude
+    ratio - 1, phase lead [deg]) and the mean |F_L - the program's F_ref| [N]. The oracle is the
+    program's own sine A sin(2 pi f t), computed here (the run starts it at its first sample)."""
+    scenario, problem = with_program(get_scenario(f"{law}-sine"), str(program))
+    assert problem is None
+    run = run_scenario(dataclasses.replace(scenario, duration_s=cycles / frequency))
+    assert run.first_out.name == "NONE", run.trips
+    f, dt = run.trace.f_l, run.trace.dt
+    n = round(1.0 / frequency / dt)
+    theta = 2 * np.pi * frequency * np.arange(len(f)) * dt
+    reference = amplitude * np.sin(theta)
+    ratio, lead, error = [], [], []
+    for c in range(cycles):
+        w = slice(c * n, (c + 1) * n)
+        z = 2.0 / n * np.sum(f[w] * np.exp(-1j * theta[w])) * 1j  # B sin(theta + psi) -> B e^(j psi)
+        ratio.append(abs(z) / amplitude - 1.0)
+        lead.append(np.degrees(np.angle(z)))
+        error.append(np.mean(np.abs(f[w] - reference[w])))
+    return np.array(ratio), np.array(lead), np.array(error)
+
+
+@pytest.mark.parametrize("law, amplitude_kn, frequency_hz, error_n", [
+    ("pi", 30.0, 1.0, 256.0), ("pi", 20.0, 5.0, 414.0), ("comp1", 20.0, 5.0, 432.0), ("ff", 20.0, 5.0, 225.0),
+], ids=["pi-seed-sine", "pi-5hz-20kn", "comp1-5hz-20kn", "ff-5hz-20kn"])
+def test_the_response_reaches_the_programs_amplitude_and_phase_in_ten_cycles(tmp_path, law, amplitude_kn,
+                                                                            frequency_hz, error_n):
+    """Measured at cycle 10: amplitude within 0.09 %, phase within 0.02 deg (pi at 5 Hz starts
+    10 % low and 21 deg late); the mean |error| against the program's sine is then its harmonics
+    only (``error_n``: measured; the pi's seed sine 1852 N without the control, 256 N with it).
+    Peaks and valleys are not what this control brings to the program: the harmonics (h2, h3
+    0.3-0.6 kN at 5 Hz) stay, 0.1-3.6 % (peak_valley is for those)."""
+    amplitude = amplitude_kn * 1e3
+    ratio, lead, error = _fundamentals(
+        law, _program(tmp_path, amplitude_kn=amplitude_kn, frequency_hz=frequency_hz, control="amplitude_phase"),
+        amplitude=amplitude, frequency=frequency_hz, cycles=10)
+    assert abs(ratio[9]) <= 0.005 and abs(lead[9]) <= 0.5, (ratio, lead)
+    assert error[9] <= 1.3 * error_n, error
+    if law == "pi" and frequency_hz == 1.0:
+        _, plain_lead, plain_error = _fundamentals(
+            law, _program(tmp_path, amplitude_kn=amplitude_kn, frequency_hz=frequency_hz, control="off"),
+            amplitude=amplitude, frequency=frequency_hz, cycles=3)
+        assert plain_lead[2] < -4.0 and plain_error[2] > 1800.0  # what the control corrects: 4.8 deg late, 1852 N
+
+
+def _sine_cycle(apc, *, cycle: int, n: int, dt: float, mean: float, amplitude: float,
+                response=None):
+    """One cycle of n samples of F_ref = mean + A sin(theta); the measured force is
+    ``response(k, command)`` (default: the command itself)."""
+    omega = 2 * np.pi / (n * dt)
+    for k in range(cycle * n, (cycle + 1) * n):
+        theta = 2 * np.pi * k / n
+        f_ref, rate = mean + amplitude * np.sin(theta), amplitude * omega * np.cos(theta)
+        command, _ = apc.command(f_ref, rate)
+        apc.observe(cycle, f_ref, command if response is None else response(k, command), rate)
+
+
+def test_the_first_amplitude_phase_update_is_the_gain_times_the_cycles_response():
+    """A response B sin(theta + psi) + M_x to the reference M + A sin(theta): H = (B / A) e^(j psi),
+    so ln|G| = -k ln(B / A), phi = -k psi, d = k (M - M_x) (within the steps: 1.8 %, 2.4 deg, 90 N)."""
+    k, mean, amp, n, dt = 0.6, 5e3, 10e3, 400, 1e-3
+    ratio, psi, mean_x = 0.97, np.radians(-4.0), 5e3 - 150.0
+    apc = AmplitudePhaseController(AmplitudeControlGains(gain=k), dt)
+    assert apc.command(1234.5, 67.0) == (1234.5, 67.0)  # nothing before the first counted cycle
+
+    def response(j, _command):
+        return mean_x + ratio * amp * np.sin(2 * np.pi * j / n + psi)
+    for cycle in range(2):
+        _sine_cycle(apc, cycle=cycle, n=n, dt=dt, mean=mean, amplitude=amp, response=response)
+    apc.observe(2, mean, 0.0, 0.0)  # cycle 1 closes
+    assert apc.corrected_cycles == 1
+    assert apc.g == pytest.approx(ratio ** -k, rel=1e-9)
+    assert apc.phase == pytest.approx(-k * psi, rel=1e-9)
+    assert apc.d == pytest.approx(k * (mean - mean_x), rel=1e-9)
+    assert apc.last_response == (pytest.approx(ratio, rel=1e-9), pytest.approx(psi, rel=1e-9))
+    # the command: M + d + |G| A sin(theta + phi), its rate |G| A omega cos(theta + phi)
+    omega, theta = 2 * np.pi / (n * dt), 0.7
+    f_cmd, rate = apc.command(mean + amp * np.sin(theta), amp * omega * np.cos(theta))
+    assert f_cmd == pytest.approx(mean + apc.d + apc.g * amp * np.sin(theta + apc.phase), rel=1e-12)
+    assert rate == pytest.approx(apc.g * amp * omega * np.cos(theta + apc.phase), rel=1e-12)
+    assert apc.command(0.0, 0.0, scale=0.0) == (0.0, 0.0)  # a stop's taper still ends at 0 N
+
+
+def test_a_large_amplitude_phase_error_moves_each_correction_by_its_step_only():
+    mean, amp, n, dt = 0.0, 10e3, 200, 1e-3
+    gains = AmplitudeControlGains(gain=0.6, max_step=0.03, max_phase_step=np.radians(5.0))
+    apc = AmplitudePhaseController(gains, dt)
+
+    def response(j, _command):
+        return -4e3 + 0.5 * amp * np.sin(2 * np.pi * j / n - np.radians(40.0))
+    for cycle in range(2):
+        _sine_cycle(apc, cycle=cycle, n=n, dt=dt, mean=mean, amplitude=amp, response=response)
+    apc.observe(2, mean, 0.0, 0.0)
+    assert apc.g == pytest.approx(np.exp(0.03), rel=1e-12)  # -k ln 0.5 = 0.42 clamped to 0.03
+    assert apc.phase == pytest.approx(np.radians(5.0), rel=1e-12)  # k 40 deg = 24 deg clamped to 5 deg
+    assert apc.d == pytest.approx(0.03 * amp, rel=1e-12)
+
+
+def test_amplitude_phase_control_converges_on_a_late_plant_that_is_off_in_gain_and_mean():
+    """The plant answers 0.85 F_cmd(k - 12) + 400 N: at n = 200 samples a cycle, 21.6 deg late.
+    G converges to the plant's inverse: |G| = 1 / 0.85, phi = +21.6 deg; the mean to the program's."""
+    n, dt, amp, mean, delay = 200, 1e-3, 10e3, 2e3, 12
+    apc = AmplitudePhaseController(AmplitudeControlGains(), dt)
+    history: list[float] = []
+
+    def plant(_j, command):
+        history.append(command)
+        return 0.85 * (history[-1 - delay] if len(history) > delay else history[0]) + 400.0
+    for cycle in range(40):
+        _sine_cycle(apc, cycle=cycle, n=n, dt=dt, mean=mean, amplitude=amp, response=plant)
+    assert apc.g == pytest.approx(1 / 0.85, rel=1e-4)
+    assert np.degrees(apc.phase) == pytest.approx(360.0 * delay / n, abs=0.01)
+    assert 0.85 * (mean + apc.d) + 400.0 == pytest.approx(mean, abs=1.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(responses=st.lists(st.tuples(st.floats(0.3, 3.0), st.floats(-170.0, 170.0), st.floats(-20e3, 20e3)),
+                          min_size=2, max_size=10),
+       gain=st.floats(0.05, 1.5), step=st.floats(0.001, 0.5), phase_step=st.floats(0.001, 1.0),
+       bound=st.floats(0.01, 0.9), phase_bound=st.floats(0.01, 3.0))
+def test_every_amplitude_phase_correction_stays_within_its_bound_and_moves_at_most_its_step(
+        responses, gain, step, phase_step, bound, phase_bound):
+    gains = AmplitudeControlGains(gain=gain, max_step=step, max_correction=bound, max_phase_step=phase_step,
+                                  max_phase=phase_bound)
+    apc, amp, n, dt = AmplitudePhaseController(gains, 1e-3), 10e3, 40, 1e-3
+    for cycle, (ratio, lead_deg, offset) in enumerate(responses):
+        g, phase = apc.g, apc.phase
+
+        def response(j, command, ratio=ratio, lead=np.radians(lead_deg), offset=offset):
+            return offset + ratio * amp * np.sin(2 * np.pi * j / n + lead)
+        _sine_cycle(apc, cycle=cycle, n=n, dt=dt, mean=0.0, amplitude=amp, response=response)
+        assert abs(apc.g - 1.0) <= bound * (1 + 1e-12) and abs(apc.phase) <= phase_bound * (1 + 1e-12)
+        assert abs(apc.d) <= bound * amp * (1 + 1e-12)
+        assert abs(np.log(apc.g / g)) <= step * (1 + 1e-9) and abs(apc.phase - phase) <= phase_step * (1 + 1e-9)
+
+
+def test_a_hold_freezes_the_amplitude_phase_control_and_its_interrupted_cycle_does_not_count():
+    n, dt, amp = 100, 1e-3, 10e3
+    apc = AmplitudePhaseController(AmplitudeControlGains(), dt)
+
+    def late(j, _command):
+        return 0.9 * amp * np.sin(2 * np.pi * j / n - 0.2)
+    for cycle in range(4):
+        _sine_cycle(apc, cycle=cycle, n=n, dt=dt, mean=0.0, amplitude=amp, response=late)
+    before = (apc.g, apc.phase, apc.d, apc.corrected_cycles)
+    assert before[3] == 2  # cycles 1, 2 (0: the start-up; 3: open)
+    apc.interrupt()  # a hold in cycle 3
+    _sine_cycle(apc, cycle=4, n=n, dt=dt, mean=0.0, amplitude=amp, response=late)
+    assert (apc.g, apc.phase, apc.d, apc.corrected_cycles) == before
+    _sine_cycle(apc, cycle=5, n=n, dt=dt, mean=0.0, amplitude=amp, response=late)
+    assert apc.corrected_cycles == 3  # cycle 4, whole after the hold, counts
+
+
+def test_a_new_sine_starts_the_amplitude_phase_control_afresh():
+    n, dt = 100, 1e-3
+    apc = AmplitudePhaseController(AmplitudeControlGains(), dt)
+
+    def late(j, _command, amp=10e3):
+        return 0.9 * amp * np.sin(2 * np.pi * j / n - 0.2)
+    for cycle in range(5):
+        _sine_cycle(apc, cycle=cycle, n=n, dt=dt, mean=0.0, amplitude=10e3, response=late)
+    assert apc.phase > 0.0 and apc.g > 1.0
+    _sine_cycle(apc, cycle=5, n=n, dt=dt, mean=0.0, amplitude=15e3, response=lambda j, c: late(j, c, 15e3))
+    apc.observe(6, 0.0, 0.0, 0.0)
+    assert (apc.g, apc.phase, apc.d) == (1.0, 0.0, 0.0)
+    assert apc.command(500.0, 3e3) == (500.0, 3e3)  # the new sine's first cycle plays uncorrected
+
+
+def test_amplitude_phase_control_takes_sines_only_and_names_the_segment(tmp_path):
+    assert load_program(APC_SINE, dt=1e-3).amplitude_control == "amplitude_phase"
+    triangle = tmp_path / "triangle.toml"
+    triangle.write_text(APC_SINE.read_text().replace('shape = "sine"', 'shape = "triangle"'))
+    with pytest.raises(ProgramFileError) as refused:
+        load_program(triangle, dt=1e-3)
+    assert refused.value.key == "segment[0].shape" and "sines only" in str(refused.value)
+    triangle.write_text(triangle.read_text().replace('"amplitude_phase"', '"peak_valley"'))
+    assert load_program(triangle, dt=1e-3).amplitude_control == "peak_valley"

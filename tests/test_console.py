@@ -98,14 +98,18 @@ def test_reset_is_offered_only_for_a_latched_fault_whose_cause_is_gone_and_asks_
 
 
 def test_the_program_panel_shows_the_loops_corrections_as_the_firmware_sends_them():
-    from dbc.frames import LawAdaptation
+    from dbc.frames import AmplitudeControl, LawAdaptation
 
     s = station()
     assert s.view()["corrections"] == ""
-    s.take_frame(LawAdaptation(peak_valley=True, amplitude_gain=0.9561, mean_correction=-120.0))
+    s.take_frame(AmplitudeControl(mode="peak_valley", amplitude_gain=0.9561, mean_correction=-120.0))
     assert s.view()["corrections"] == "peak / valley: gain 0.9561, mean -0.120 kN"
+    s.take_frame(AmplitudeControl(mode="amplitude_phase", amplitude_gain=1.1124, mean_correction=35.0,
+                                  phase_lead=0.3724))
+    assert s.view()["corrections"] == "amplitude / phase: gain 1.1124, phase +21.34 deg, mean +0.035 kN"
     s.take_frame(LawAdaptation(kv_ratio=0.6995, kv_adapting=True))
-    assert s.view()["corrections"] == "k_v / k_vC 0.6995 (adapting)"
+    assert s.view()["corrections"] == ("amplitude / phase: gain 1.1124, phase +21.34 deg, mean +0.035 kN; "
+                                       "k_v / k_vC 0.6995 (adapting)")
 
 
 @settings(max_examples=50, deadline=None)

@@ -28,7 +28,7 @@ from dbc import (
     ValveCommand,
     load_database,
 )
-from dbc.frames import HydraulicCommand, LawAdaptation, LoopTiming, ProgramStatus, SupervisorStatus
+from dbc.frames import AmplitudeControl, HydraulicCommand, LawAdaptation, LoopTiming, ProgramStatus, SupervisorStatus
 from dbc.vocabulary import BenchState, ProgramState, RefusalReason, Request, TripAction, name_of
 from hil import __main__ as hil_main
 from hil.busload import bus_load, frame_bits_worst_case
@@ -52,8 +52,9 @@ RANGES = {
     "cycles": (0.0, 6553.5, 0.1),
     "ramp_time": (0.0, 25.5, 0.1),  # s
     "kv_ratio": (0.0, 6.5535, 1e-4),  # k_v / k_vC
-    "amplitude_gain": (0.0, 6.5535, 1e-4),  # peak / valley control's factor
+    "amplitude_gain": (0.0, 6.5535, 1e-4),  # amplitude control's factor
     "mean_correction": (-150e3, 150e3, 5.0),  # N
+    "phase_lead": (-math.pi, math.pi, math.radians(0.01)),  # rad: +-180 deg, 0.01 deg
 }
 
 
@@ -96,8 +97,9 @@ FRAME_VALUES = st.one_of(
     st.builds(LoopTiming, median_us=st.integers(0, 4095), p99_us=st.integers(0, 4095), max_us=st.integers(0, 4095),
               deadline_misses=st.integers(0, 65535)),
     st.builds(HydraulicCommand, level=POWER, sample_index=st.integers(0, 65535)),
-    st.builds(LawAdaptation, kv_ratio=si("kv_ratio"), kv_adapting=st.booleans(), peak_valley=st.booleans(),
-              amplitude_gain=si("amplitude_gain"), mean_correction=si("mean_correction")),
+    st.builds(LawAdaptation, kv_ratio=si("kv_ratio"), kv_adapting=st.booleans()),
+    st.builds(AmplitudeControl, mode=st.sampled_from(["peak_valley", "amplitude_phase"]),
+              amplitude_gain=si("amplitude_gain"), mean_correction=si("mean_correction"), phase_lead=si("phase_lead")),
     st.builds(BenchReference, amplitude=si("amplitude"), frequency=si("frequency"),
               offset=si("offset")),
 )
@@ -137,7 +139,7 @@ def test_database_is_classic_can_at_1_mbit_with_loop_frames_at_1_ms():
     assert cycles == {"ValveCommand": 1, "SensorHydraulic": 1, "SensorMotion": 1,
                       "SensorForce": 1, "HydraulicCommand": 100, "ControllerStatus": 10,
                       "SupervisorStatus": 10, "LoopTiming": 100, "ProgramStatus": 100, "BenchCommand": 100,
-                      "BenchReference": 100, "LawAdaptation": 100}
+                      "BenchReference": 100, "LawAdaptation": 100, "AmplitudeControl": 100}
     data_ids = [m.dbc.attributes["E2EDataID"].value for m in db.messages]
     assert len(set(data_ids)) == len(data_ids)
 
@@ -348,16 +350,17 @@ def test_bus_load_at_the_nominal_loop_rate_is_at_most_60_percent():
     load = bus_load()
     assert load.loop_rate_hz == 1000.0 and load.bitrate == 1_000_000
     # four loop frames (6 + 3 x 8 bytes) at 1 kHz, two status frames at 100 Hz, the power
-    # command (4 bytes), the loop timing, the program status, the loop's corrections and two bench
-    # frames at 10 Hz (the corrections counted although they are sent only while one is on)
-    assert load.total_percent == pytest.approx(4 * 13.5 - 2.0 + 2 * 1.35 + 0.095 + 5 * 0.135)
+    # command (4 bytes), the loop timing, the program status, the two correction frames (the k_v
+    # estimate, the amplitude control) and two bench frames at 10 Hz (the corrections counted
+    # although they are sent only while one is on)
+    assert load.total_percent == pytest.approx(4 * 13.5 - 2.0 + 2 * 1.35 + 0.095 + 6 * 0.135)
     assert load.total_percent <= 60.0
 
 
 def test_busload_cli_prints_a_table_and_json(capsys):
     assert hil_main.main(["busload"]) == 0
     table = capsys.readouterr().out
-    assert "SensorForce" in table and "55.47 %" in table
+    assert "SensorForce" in table and "55.60 %" in table
     assert hil_main.main(["busload", "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["within_limit"] is True

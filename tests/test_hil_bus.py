@@ -147,7 +147,7 @@ def test_the_adapting_law_reports_its_estimate_on_the_bus_and_the_plain_law_send
 
 def test_peak_valley_control_over_the_bus_reports_its_corrections():
     """The pi's peaks are 4 % high at 1 Hz: the control's gain settles near 1 / 1.046, as the
-    LawAdaptation frames carry it, and the bus trace's last peak and valley are the program's
+    AmplitudeControl frames carry it, and the bus trace's last peak and valley are the program's
     (the local bus only, as the test above)."""
     from hil.run_arguments import with_program
 
@@ -157,6 +157,7 @@ def test_peak_valley_control_over_the_bus_reports_its_corrections():
     result = run_on_bus(scenario, bus=bus, mode="lockstep", duration_s=6.0, announce=lambda _: None)
     m, trace = result.metrics, result.trace
     assert m["first_out"] == "none"
+    assert m["amplitude_control"] == "peak_valley" and "phase_lead_end_deg" not in m
     assert 0.94 < m["amplitude_gain_end"] < 0.97 and abs(m["mean_correction_end_n"]) < 500.0
     last = trace.f_l[(trace.t >= 4.0) & (trace.t < 5.0)]  # the program's cycle 5 (the trace starts at enable)
     assert abs(last.max() - 30e3) < 0.005 * 30e3 and abs(last.min() + 30e3) < 0.005 * 30e3

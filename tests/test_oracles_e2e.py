@@ -21,9 +21,9 @@ import pytest
 
 from dbc import BenchCodec, E2ECounterError, E2ECrcError
 from dbc.e2e_protection import COUNTER_MODULO, CounterCheck, crc_is_valid, protect, protected
-from dbc.frames import (FRAME_TYPES, SENSOR_FRAME_TYPES, BenchCommand, BenchReference, ControllerStatus,
-                        HydraulicCommand, LawAdaptation, LoopTiming, ProgramStatus, SupervisorStatus, TransducerSample,
-                        ValveCommand)
+from dbc.frames import (FRAME_TYPES, SENSOR_FRAME_TYPES, AmplitudeControl, BenchCommand, BenchReference,
+                        ControllerStatus, HydraulicCommand, LawAdaptation, LoopTiming, ProgramStatus, SupervisorStatus,
+                        TransducerSample, ValveCommand)
 
 CODEC = BenchCodec()  # one codec: building one costs 0.3 s
 SAMPLE = TransducerSample(sample_index=1234, p_a=120e5, p_b=90e5, p_s=250e5, p_t=1e5, x_p=-0.075,
@@ -37,7 +37,8 @@ VALUES = (
                      branch=1, fault_code=0, error=-12.5, f_ref=30e3),
     SupervisorStatus(hydraulic_state="high"),
     LoopTiming(median_us=310, p99_us=700, max_us=1200, deadline_misses=3),
-    LawAdaptation(kv_ratio=0.6993, kv_adapting=True, peak_valley=True, amplitude_gain=1.042, mean_correction=-120.0),
+    LawAdaptation(kv_ratio=0.6993, kv_adapting=True),
+    AmplitudeControl(mode="amplitude_phase", amplitude_gain=1.042, mean_correction=-120.0, phase_lead=0.2094),
     ProgramStatus(state="paused", program_id=7, cycles=1_000_000, time_left_s=3600),
     BenchCommand(enable=True, law="ff", reference_mode="sine", hydraulic_request="high"),
     BenchReference(amplitude=30e3, frequency=1.0, offset=-5e3),

@@ -176,15 +176,17 @@ def test_the_scenario_ids_are_the_bus_contract():
     """The ids of programs/*.toml are the bus contract, and each file is its seed formula to the bit."""
     library = default_library()
     assert {pid: library.source(pid).path.stem for pid in library.ids} == {
-        1: "seed-sine", 2: "seed-steps", 3: "hold-30kn", 11: "seed-sine-pvc", 12: "identify"}
-    for pid, factory in ((1, seed_sine), (2, seed_steps), (3, hold_30kn), (11, seed_sine)):  # 11: with peak / valley
+        1: "seed-sine", 2: "seed-steps", 3: "hold-30kn", 11: "seed-sine-pvc", 12: "identify",
+        13: "seed-sine-apc"}
+    for pid, factory in ((1, seed_sine), (2, seed_steps), (3, hold_30kn), (11, seed_sine), (13, seed_sine)):
+        # 11, 13: the seed sine with peak / valley and with amplitude / phase control
         program, formula = select("scenario", 1e-3, scenario_id=pid), factory(1e-3)
         assert all(program.value(k) == formula.value(k) for k in range(0, 6000, 3))
 
 
 @pytest.mark.parametrize("mode, changes, message", [
-    ("scenario", dict(scenario_id=0), "no test program 0 is loaded (loaded: 1, 2, 3, 11, 12)"),
-    ("scenario", dict(scenario_id=4), "no test program 4 is loaded (loaded: 1, 2, 3, 11, 12)"),
+    ("scenario", dict(scenario_id=0), "no test program 0 is loaded (loaded: 1, 2, 3, 11, 12, 13)"),
+    ("scenario", dict(scenario_id=4), "no test program 4 is loaded (loaded: 1, 2, 3, 11, 12, 13)"),
     ("sine", dict(amplitude=1e3, frequency=0.0), "a sine reference needs a frequency > 0"),
     ("sine", dict(amplitude=1e3, frequency=-1.0), "a sine reference needs a frequency > 0"),
     ("ramp", dict(amplitude=1e3, ramp_time=0.0), "a ramp needs a ramp time > 0"),

@@ -15,7 +15,7 @@ import can
 
 from daq.acquisition import Acquisition
 from dbc import BenchCodec, FrameError
-from dbc.frames import LawAdaptation, LoopTiming, ProgramStatus, SupervisorStatus
+from dbc.frames import AmplitudeControl, LawAdaptation, LoopTiming, ProgramStatus, SupervisorStatus
 from firmware_py.controller_config import ControllerConfig
 from hil.console.station import Station
 
@@ -32,7 +32,7 @@ class BenchLink(threading.Thread):
         self.codec = BenchCodec()
         self.acquisition = Acquisition(config, codec=BenchCodec())
         self._decoded = {self.codec.frame_id(t)
-                         for t in (SupervisorStatus, ProgramStatus, LoopTiming, LawAdaptation)}
+                         for t in (SupervisorStatus, ProgramStatus, LoopTiming, LawAdaptation, AmplitudeControl)}
         self._stop_event = threading.Event()
         self.error: Exception | None = None
         self.frames_received = 0

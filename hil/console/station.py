@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from daq.channels import column
 from daq.cycle_counter import MeanCrossingCycleCounter
 from dbc import BenchCommand, BenchReference
-from dbc.frames import READINGS, LawAdaptation, LoopTiming, ProgramStatus, SupervisorStatus
+from dbc.frames import READINGS, AmplitudeControl, LawAdaptation, LoopTiming, ProgramStatus, SupervisorStatus
 from dbc.vocabulary import FIRST_DETECTOR, BenchState, FaultCode
 
 SCOPE_SIGNALS = ("f_ref", "f_feedback", "f_error", "u_v", "x_v", "p_a", "p_b", "p_s", "x_p")
@@ -135,7 +135,8 @@ class Station:
     supervisor: SupervisorStatus | None = None
     program: ProgramStatus | None = None
     timing: LoopTiming | None = None  # the firmware's per-sample processing time (10 Hz)
-    corrections: LawAdaptation | None = None  # the loop's online corrections (10 Hz while one is on)
+    corrections: LawAdaptation | None = None  # the ff law's k_v estimate (10 Hz while it adapts)
+    amplitude_control: AmplitudeControl | None = None  # the program's amplitude control (10 Hz while on)
     first_out: int = 0
     message: str = ""
     samples: int = 0
@@ -279,6 +280,8 @@ class Station:
             self.timing = frame
         elif isinstance(frame, LawAdaptation):
             self.corrections = frame
+        elif isinstance(frame, AmplitudeControl):
+            self.amplitude_control = frame
 
     def view(self) -> dict:
         """The station panel as the page shows it."""
@@ -323,12 +326,12 @@ class Station:
 
     def _corrections(self) -> str:
         """The loop's corrections in words ('' when none is on)."""
-        c = self.corrections
-        if c is None:
-            return ""
+        c, a = self.corrections, self.amplitude_control
         parts = []
-        if c.peak_valley:
-            parts.append(f"peak / valley: gain {c.amplitude_gain:.4f}, mean {c.mean_correction / 1e3:+.3f} kN")
-        if c.kv_ratio != 1.0 or c.kv_adapting:
+        if a is not None:
+            lead = f", phase {math.degrees(a.phase_lead):+.2f} deg" if a.mode == "amplitude_phase" else ""
+            parts.append(f"{a.mode.replace('_', ' / ')}: gain {a.amplitude_gain:.4f}{lead}, "
+                         f"mean {a.mean_correction / 1e3:+.3f} kN")
+        if c is not None and (c.kv_ratio != 1.0 or c.kv_adapting):
             parts.append(f"k_v / k_vC {c.kv_ratio:.4f}" + (" (adapting)" if c.kv_adapting else " (frozen)"))
         return "; ".join(parts)
