@@ -17,6 +17,7 @@ carries.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import inspect
 import math
 import numbers
@@ -288,10 +289,10 @@ class BenchCodec:
 
     def __init__(self, *, database: cantools.database.can.Database | None = None,
                  max_lost_frames: int = 2):
-        self.database = load_database() if database is None else database
-        check_value_tables(self.database)
-        self._frames = {t: _build_frame(self.database, t, name, layout)
-                        for t, (name, layout) in LAYOUTS.items()}
+        if database is None:  # the bench DBC, parsed and compiled once per process
+            self.database, self._frames = _bench_frames()
+        else:
+            self.database, self._frames = database, _frames_of(database)
         self._by_id = {f.message.frame_id: f for f in self._frames.values()}
         data_ids = [f.data_id for f in self._frames.values()]
         if len(set(data_ids)) != len(data_ids):
@@ -572,6 +573,19 @@ class BenchCodec:
             raise UnexpectedFrameError(self.frame_name(msg.arbitration_id),
                                        f"expected {expected.name}")
         return self.decode(msg)
+
+
+def _frames_of(database: cantools.database.can.Database) -> dict[type, _Frame]:
+    """Every frame type's _Frame from the database (immutable: codecs share them; their counters
+    are their own)."""
+    check_value_tables(database)
+    return {t: _build_frame(database, t, name, layout) for t, (name, layout) in LAYOUTS.items()}
+
+
+@functools.cache
+def _bench_frames() -> tuple[cantools.database.can.Database, dict[type, _Frame]]:
+    database = load_database()
+    return database, _frames_of(database)
 
 
 def _build_frame(db, frame_type: type, name: str, layout) -> _Frame:

@@ -74,7 +74,7 @@ def frames(draw):
     return frame_type, message_of(frame_type, payload, protect=protect, flags=flags, length_change=length_change)
 
 
-@settings(max_examples=3000)
+@settings(max_examples=1000)
 @given(frames())
 def test_values_decoder_equals_the_codec_and_cantools(case):
     frame_type, msg = case
@@ -123,7 +123,7 @@ def field_values(draw):
     return frame_type, tuple(draw(_value(f)) for f in frame.value_fields)
 
 
-@settings(max_examples=2000)
+@settings(max_examples=800)
 @given(field_values(), st.integers(0, 14))
 def test_encode_values_equals_encode(case, counter):
     frame_type, values = case

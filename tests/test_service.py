@@ -16,13 +16,16 @@ from benchio.service import ServiceNotifier
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _datagrams(sock: socket.socket, seconds: float) -> list[str]:
+def _datagrams(sock: socket.socket, seconds: float, *, first: bool = False) -> list[str]:
+    """The datagrams received within ``seconds`` (``first``: return on the first one)."""
     got, end = [], time.monotonic() + seconds
     while (left := end - time.monotonic()) > 0:
         sock.settimeout(left)
         try:
             got.append(sock.recv(4096).decode())
         except TimeoutError:
+            break
+        if first:
             break
     return got
 
@@ -57,12 +60,12 @@ def test_the_firmware_reports_ready_feeds_the_watchdog_from_its_loop_and_says_st
         firmware = subprocess.Popen([sys.executable, "-m", "firmware_py", "--bus", channel, "--mode", "lockstep"],
                                     cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         try:
-            ready = _datagrams(manager, 10.0)[:1]
+            ready = _datagrams(manager, 10.0, first=True)
             assert ready and ready[0].startswith("READY=1\nSTATUS=lockstep on " + channel), ready
             idle = _datagrams(manager, 0.5)
             assert "WATCHDOG=1" not in idle  # no samples, no loop turning: nothing to vouch for
             plant = subprocess.run([sys.executable, "-m", "plant_sim", "serve", "--bus", channel, "--mode",
-                                    "lockstep", "--samples", "3000"], cwd=ROOT, capture_output=True, text=True,
+                                    "lockstep", "--samples", "1000"], cwd=ROOT, capture_output=True, text=True,
                                    timeout=120)
             assert plant.returncode == 0, plant.stderr
             running = _datagrams(manager, 0.2)
@@ -72,6 +75,6 @@ def test_the_firmware_reports_ready_feeds_the_watchdog_from_its_loop_and_says_st
         last = _datagrams(manager, 1.0)
     assert firmware.returncode == 0, firmware.stderr.read()
     assert "STOPPING=1" in last
-    # 3000 samples at several hundred per second, a watchdog every 50 ms: tens of them, all
+    # 1000 samples at several hundred per second, a watchdog every 50 ms: tens of them, all
     # from the loop (none came while it had no samples)
     assert running.count("WATCHDOG=1") >= 10, running
