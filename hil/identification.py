@@ -16,6 +16,13 @@ linearly but the valve's lag:
 - friction (eqs 4.14, 4.18): F_cell - F_L - M a_p = b_v v_p + F_c tanh(v_p / gamma), fitted where
   |v_p| is well above the Stribeck velocity: linear in (M, b_v, F_c).
 
+A rig without a spool monitor or a velocity transducer (an I/O profile that derives x_v from the
+valve model, v_p from x_p: ``CommissioningRecord.derived``) gives the firmware's estimates in their
+place, which the fits must not take for measurements: v_p is then differentiated offline from x_p
+(a zero-phase Savitzky-Golay derivative, ``VELOCITY_WINDOW_S``), and the spool is the valve lag's
+response to the command, its omega_v, zeta_v fitted together with the chambers (for each trial of
+the lag, the linear chamber fit's residual: variable projection).
+
 Derivatives are central differences of the measured signals. Each estimate carries its standard
 error from the fit's covariance (``stderr``, 1 sigma): the confidence measure. The geometry
 (areas, chamber volumes) and gamma are the datasheet's, as a commissioning engineer has them.
@@ -24,6 +31,7 @@ error from the fit's covariance (``stderr``, 1 sigma): the confidence measure. T
 from __future__ import annotations
 
 import math
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,23 +53,45 @@ class CommissioningRecord:
     p_s: np.ndarray
     p_t: np.ndarray
     f_cell: np.ndarray
+    derived: frozenset[str] = frozenset()  # readings the firmware derived, not measured: "v_p", "x_v"
 
     @classmethod
-    def of_run(cls, run, *, start: int = 0) -> "CommissioningRecord":
+    def of_run(cls, run, *, start: int = 0, derived=()) -> "CommissioningRecord":
         """From an in-process run (hil.in_process.InProcessRun): the readings the firmware used."""
         r = run.received
-        return cls(dt=run.trace.dt, u_v=np.asarray(run.commanded, float)[start:],
+        return cls(dt=run.trace.dt, u_v=np.asarray(run.commanded, float)[start:], derived=frozenset(derived),
                    **{name: np.asarray(r[name], float)[start:] for name in
                       ("x_v", "x_p", "v_p", "p_a", "p_b", "p_s", "p_t", "f_cell")})
 
     @classmethod
-    def of_recording(cls, recording, *, dt: float) -> "CommissioningRecord":
+    def of_recording(cls, recording, *, dt: float, derived=()) -> "CommissioningRecord":
         """From a bench PC recording (daq.hdf5_recording.read_recording): its samples table."""
         s = recording["samples"]
         answered = np.asarray(s["answered"], bool)
-        return cls(dt=dt, u_v=np.where(answered, np.asarray(s["u_v"], float), 0.0),
+        return cls(dt=dt, u_v=np.where(answered, np.asarray(s["u_v"], float), 0.0), derived=frozenset(derived),
                    **{name: np.asarray(s[name], float) for name in
                       ("x_v", "x_p", "v_p", "p_a", "p_b", "p_s", "p_t", "f_cell")})
+
+    def from_sample(self, start: int) -> "CommissioningRecord":
+        """The record from sample ``start`` on."""
+        return dataclasses.replace(self, **{f.name: getattr(self, f.name)[start:] for f in dataclasses.fields(self)
+                                            if f.name not in ("dt", "derived")})
+
+    def with_velocity_of_position(self) -> "CommissioningRecord":
+        """v_p differentiated from x_p, zero-phase (Savitzky-Golay, cubic, ``VELOCITY_WINDOW_S``)."""
+        from scipy import signal
+
+        window = max(5, 2 * round(VELOCITY_WINDOW_S / self.dt / 2) + 1)
+        return dataclasses.replace(self, v_p=signal.savgol_filter(self.x_p, window, 3, deriv=1, delta=self.dt))
+
+
+def readings_derived_by(profile) -> tuple[str, ...]:
+    """The readings a rig's I/O profile (benchio.io_profile) has no transducer for: the firmware
+    derives them ("v_p" from x_p, "x_v" from the valve model). None: the bench's own, all measured."""
+    return () if profile is None else tuple(n for n in ("v_p", "x_v") if n not in profile.inputs)
+
+
+VELOCITY_WINDOW_S = 0.015  # the offline velocity's window: 15 samples at 1 kHz
 
 
 @dataclass(frozen=True)
@@ -111,16 +141,41 @@ def signed_sqrt(dp: np.ndarray) -> np.ndarray:
     return np.sign(dp) * np.sqrt(np.abs(dp))
 
 
+def _drops(rec: CommissioningRecord) -> tuple[np.ndarray, np.ndarray]:
+    """The drops across the metering edges that the spool's sign opens (eqs 4.8-4.9)."""
+    positive = rec.x_v >= 0.0
+    return (np.where(positive, rec.p_s - rec.p_a, rec.p_a - rec.p_t),
+            np.where(positive, rec.p_b - rec.p_t, rec.p_s - rec.p_b))
+
+
+def _chamber_samples(rec: CommissioningRecord, min_drop: float, min_spool: float) -> np.ndarray:
+    """The samples the chamber fit uses: the spool open, both drops well above 0."""
+    dp_a, dp_b = _drops(rec)
+    use = (np.abs(rec.x_v) >= min_spool) & (np.abs(dp_a) >= min_drop) & (np.abs(dp_b) >= min_drop)
+    use[:2] = use[-2:] = False
+    return use
+
+
 def fit_chambers(rec: CommissioningRecord, config: ControllerConfig, *, min_drop: float = 10e5,
                  min_spool: float = 0.02) -> dict[str, tuple[float, float]]:
     """k_vA, k_vB, beta, c_le (value, stderr) from both chambers' continuity (module docstring)."""
+    theta, se = _linear_fit(*_chamber_system(rec, config, _chamber_samples(rec, min_drop, min_spool)), "chambers")
+    return _chamber_estimates(theta, se)
+
+
+def _chamber_estimates(theta: np.ndarray, se: np.ndarray) -> dict[str, tuple[float, float]]:
+    k_va, k_vb, inv_beta, c_le = theta
+    beta = 1.0 / inv_beta
+    return {"k_va": (k_va, se[0]), "k_vb": (k_vb, se[1]), "beta": (beta, se[2] * beta * beta),
+            "c_le": (c_le, se[3])}
+
+
+def _chamber_system(rec: CommissioningRecord, config: ControllerConfig, use: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """A theta = b of both chambers' continuity at the samples ``use``, theta = (k_vA, k_vB, 1/beta, c_le)."""
     a_a, a_b = config.area_a, config.area_b
-    x_v, x_p, v_p, p_a, p_b, p_s, p_t = rec.x_v, rec.x_p, rec.v_p, rec.p_a, rec.p_b, rec.p_s, rec.p_t
-    positive = x_v >= 0.0
-    dp_a = np.where(positive, p_s - p_a, p_a - p_t)
-    dp_b = np.where(positive, p_b - p_t, p_s - p_b)
-    use = (np.abs(x_v) >= min_spool) & (np.abs(dp_a) >= min_drop) & (np.abs(dp_b) >= min_drop)
-    use[:2] = use[-2:] = False
+    x_v, x_p, v_p, p_a, p_b = rec.x_v, rec.x_p, rec.v_p, rec.p_a, rec.p_b
+    dp_a, dp_b = _drops(rec)
     v_a, v_b = config.v_a0 - x_p * a_a, config.v_b0 + x_p * a_b
     dpa_dt, dpb_dt = _derivative(p_a, rec.dt), _derivative(p_b, rec.dt)
     n = int(use.sum())
@@ -129,13 +184,7 @@ def fit_chambers(rec: CommissioningRecord, config: ControllerConfig, *, min_drop
     row_a = np.column_stack([(x_v * signed_sqrt(dp_a))[use], zeros, -(v_a * dpa_dt)[use], -(p_a - p_b)[use]])
     # chamber B: -k_vB x_v s(dp_B) - (1/beta) V_B dp_B/dt + c_le (p_A - p_B) = A_B v_p
     row_b = np.column_stack([zeros, -(x_v * signed_sqrt(dp_b))[use], -(v_b * dpb_dt)[use], (p_a - p_b)[use]])
-    a = np.vstack([row_a, row_b])
-    b = np.concatenate([-(a_a * v_p)[use], (a_b * v_p)[use]])
-    theta, se = _linear_fit(a, b, "chambers")
-    k_va, k_vb, inv_beta, c_le = theta
-    beta = 1.0 / inv_beta
-    return {"k_va": (k_va, se[0]), "k_vb": (k_vb, se[1]), "beta": (beta, se[2] * beta * beta),
-            "c_le": (c_le, se[3])}
+    return np.vstack([row_a, row_b]), np.concatenate([-(a_a * v_p)[use], (a_b * v_p)[use]])
 
 
 def fit_load(rec: CommissioningRecord) -> dict[str, tuple[float, float]]:
@@ -160,27 +209,64 @@ def fit_friction(rec: CommissioningRecord, config: ControllerConfig, *, min_spee
 
 def fit_valve_lag(rec: CommissioningRecord) -> dict[str, tuple[float, float]]:
     """omega_v, zeta_v (value, stderr) of eq 4.11 from the command and the measured spool."""
-    from scipy import optimize, signal
+    from scipy import optimize
 
     u, x = rec.u_v, rec.x_v
+    _check_command(u)
+    fit = optimize.least_squares(lambda p: spool_response(u, rec.dt, *p, x0=x[0]) - x, **_LAG_SEARCH)
+    return _lag_estimates(fit)
+
+
+_LAG_SEARCH = dict(x0=[300.0, 0.8], bounds=([10.0, 0.05], [5000.0, 5.0]), x_scale=[100.0, 0.1])
+
+
+def _check_command(u: np.ndarray) -> None:
     if np.ptp(u) < 0.01:
         raise IdentificationError("valve lag: the valve command hardly moved")
-    c, d = np.array([[1.0, 0.0]]), np.zeros((1, 1))
 
-    def residual(params):
-        w, z = params
-        a, b = np.array([[0.0, 1.0], [-w * w, -2.0 * z * w]]), np.array([[0.0], [w * w]])
-        system = signal.cont2discrete((a, b, c, d), rec.dt, method="zoh")
-        # from rest at x_v[0]; dlsim's y[k] answers u[0..k-1]: x_v[k+1] answers the command of sample k
-        _, y, _ = signal.dlsim(system, u - x[0])
-        return y.ravel() + x[0] - x
 
-    fit = optimize.least_squares(residual, x0=[300.0, 0.8], bounds=([10.0, 0.05], [5000.0, 5.0]),
-                                 x_scale=[100.0, 0.1])
-    dof = max(1, x.size - 2)
+def _lag_estimates(fit) -> dict[str, tuple[float, float]]:
+    dof = max(1, fit.fun.size - 2)
     cov = np.linalg.pinv(fit.jac.T @ fit.jac) * float(fit.fun @ fit.fun) / dof
     se = np.sqrt(np.diag(cov))
     return {"omega_v": (fit.x[0], se[0]), "zeta_v": (fit.x[1], se[1])}
+
+
+def spool_response(u: np.ndarray, dt: float, omega_v: float, zeta_v: float, *, x0: float = 0.0) -> np.ndarray:
+    """x_v of eq 4.11 answering the command u held over each period (ZOH), from rest at x0:
+    x_v[k + 1] answers the command of sample k (dlsim's y[k] answers u[0..k-1])."""
+    from scipy import signal
+
+    w, z = omega_v, zeta_v
+    a, b = np.array([[0.0, 1.0], [-w * w, -2.0 * z * w]]), np.array([[0.0], [w * w]])
+    system = signal.cont2discrete((a, b, np.array([[1.0, 0.0]]), np.zeros((1, 1))), dt, method="zoh")
+    _, y, _ = signal.dlsim(system, u - x0)
+    return y.ravel() + x0
+
+
+def fit_valve_lag_and_chambers(rec: CommissioningRecord, config: ControllerConfig, *, min_drop: float = 10e5,
+                               min_spool: float = 0.02) -> tuple[dict, dict]:
+    """Without a spool monitor: (omega_v, zeta_v) and the chambers' (k_vA, k_vB, beta, c_le), the
+    spool being the lag's response to the command; for each trial lag, the chamber fit's residual
+    (variable projection). The samples used are those the datasheet's lag opens the valve at."""
+    from scipy import optimize
+
+    _check_command(rec.u_v)
+
+    def with_lag(params) -> CommissioningRecord:
+        return dataclasses.replace(rec, x_v=spool_response(rec.u_v, rec.dt, *params))
+
+    use = _chamber_samples(with_lag((config.omega_v, config.zeta_v)), min_drop, min_spool)
+
+    def residual(params):
+        a, b = _chamber_system(with_lag(params), config, use)
+        scaled = a / np.linalg.norm(a, axis=0)
+        theta, *_ = np.linalg.lstsq(scaled, b, rcond=None)
+        return scaled @ theta - b
+
+    fit = optimize.least_squares(residual, **{**_LAG_SEARCH, "x0": [config.omega_v, config.zeta_v]})
+    theta, se = _linear_fit(*_chamber_system(with_lag(fit.x), config, use), "chambers")
+    return _lag_estimates(fit), _chamber_estimates(theta, se)
 
 
 def true_parameters(bench) -> dict[str, float]:
@@ -219,8 +305,13 @@ class Identification:
 
 def identify(rec: CommissioningRecord, config: ControllerConfig) -> Identification:
     """Every fit of the module docstring on one test record; ``config``: the datasheet values."""
-    chambers, load = fit_chambers(rec, config), fit_load(rec)
-    friction, lag = fit_friction(rec, config), fit_valve_lag(rec)
+    if "v_p" in rec.derived:
+        rec = rec.with_velocity_of_position()
+    if "x_v" in rec.derived:
+        lag, chambers = fit_valve_lag_and_chambers(rec, config)
+    else:
+        chambers, lag = fit_chambers(rec, config), fit_valve_lag(rec)
+    load, friction = fit_load(rec), fit_friction(rec, config)
     k_va, k_vb = chambers["k_va"], chambers["k_vb"]
     sigma = k_vb[0] / k_va[0]
     sigma_se = sigma * math.hypot(k_va[1] / k_va[0], k_vb[1] / k_vb[0])

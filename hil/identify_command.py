@@ -121,7 +121,7 @@ def feed_forward_before_and_after(ident, factors: dict[str, float], supply_pa: f
 
 
 def _in_process(args, scenario, supply):
-    from hil.identification import CommissioningRecord
+    from hil.identification import CommissioningRecord, readings_derived_by
     from hil.in_process import run_scenario
     from dbc.vocabulary import BenchState
 
@@ -137,13 +137,13 @@ def _in_process(args, scenario, supply):
     active = np.flatnonzero(run.states == int(BenchState.ACTIVE))
     if not active.size:
         raise _Aborted("the loop never became active")
-    return CommissioningRecord.of_run(run, start=int(active[0]))
+    return CommissioningRecord.of_run(run, start=int(active[0]), derived=readings_derived_by(profile))
 
 
 def _on_bus(args, scenario, supply, config, out: Path):
     from daq.hdf5_recording import read_recording
     from hil.bus_run import RunError, run_on_bus
-    from hil.identification import CommissioningRecord
+    from hil.identification import CommissioningRecord, readings_derived_by
 
     path = out / "identify.h5"
     try:
@@ -161,9 +161,13 @@ def _on_bus(args, scenario, supply, config, out: Path):
     states = recording["events"]
     active_at = [int(kk) for kk, s in zip(states["k"], states["state"]) if int(s) == 4]
     start = int(np.searchsorted(k, active_at[0])) if active_at else 0
-    rec = CommissioningRecord.of_recording(recording, dt=config.dt)
-    return dataclasses.replace(rec, **{f.name: getattr(rec, f.name)[start:] for f in dataclasses.fields(rec)
-                                       if f.name != "dt"})
+    profile = None
+    if args.profile:
+        from benchio.io_profile import load_profile
+
+        profile = load_profile(args.profile)
+    return CommissioningRecord.of_recording(recording, dt=config.dt, derived=readings_derived_by(profile)).from_sample(start)
+
 
 
 def _table(ident, true: dict[str, float]) -> str:

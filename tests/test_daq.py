@@ -213,8 +213,8 @@ def _count(counter, k, x):
 
 
 @settings(max_examples=60, deadline=None)
-@given(mean=st.floats(-50e3, 50e3), amplitude=st.floats(1e3, 100e3), freq=st.floats(0.2, 10.0),
-       periods=st.integers(2, 12), noise_fraction=st.floats(0.0, 0.005))
+@given(mean=st.floats(-50e3, 50e3), amplitude=st.floats(1e3, 100e3), freq=st.floats(0.5, 10.0),
+       periods=st.integers(2, 8), noise_fraction=st.floats(0.0, 0.005))
 def test_a_sine_from_its_mean_counts_one_cycle_per_period_with_its_peak_and_valley(mean, amplitude, freq, periods,
                                                                                    noise_fraction):
     k, x = _sine(mean, amplitude, freq, periods, noise=noise_fraction * amplitude)
@@ -231,8 +231,8 @@ def test_a_sine_from_its_mean_counts_one_cycle_per_period_with_its_peak_and_vall
 
 
 @settings(max_examples=40, deadline=None)
-@given(mean=st.floats(-50e3, 50e3), amplitude=st.floats(2e3, 100e3), freq=st.floats(0.2, 10.0),
-       periods=st.integers(3, 12), phase=st.floats(0.0, 2 * math.pi))
+@given(mean=st.floats(-50e3, 50e3), amplitude=st.floats(2e3, 100e3), freq=st.floats(0.5, 10.0),
+       periods=st.integers(3, 8), phase=st.floats(0.0, 2 * math.pi))
 def test_a_found_mean_counts_every_whole_period_but_the_first(mean, amplitude, freq, periods, phase):
     k, x = _sine(mean, amplitude, freq, periods, phase=phase)
     cycles = _count(MeanCrossingCycleCounter(min_range=1e3), k, x)

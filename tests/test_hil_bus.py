@@ -145,22 +145,31 @@ def test_the_adapting_law_reports_its_estimate_on_the_bus_and_the_plain_law_send
     assert "kv_ratio_end" not in plain.metrics and "plant_factors" not in plain.metrics
 
 
-def test_peak_valley_control_over_the_bus_reports_its_corrections():
-    """The pi's peaks are 4 % high at 1 Hz: the control's gain settles near 1 / 1.046, as the
-    AmplitudeControl frames carry it, and the bus trace's last peak and valley are the program's
-    (the local bus only, as the test above)."""
+def test_amplitude_phase_control_over_the_bus_reports_its_corrections(tmp_path):
+    """The pi's 5 Hz, 20 kN sine comes back 8 % small and 25 deg late: over the bus, the control
+    brings the fundamental to the program's within 10 cycles, and the AmplitudeControl frames carry
+    its factor and lead as in process (the local bus only, as the test above)."""
+    from hil.metrics import sine_response_per_cycle
     from hil.run_arguments import with_program
 
+    program = tmp_path / "sine-5hz-apc.toml"
+    program.write_text((ROOT / "programs" / "seed-sine-apc.toml").read_text()
+                       .replace("amplitude_kn = 30.0", "amplitude_kn = 20.0").replace("frequency_hz = 1.0", "frequency_hz = 5.0"))
     bus = f"local:test-{os.getpid()}-{next(_channels)}"
-    scenario, problem = with_program(get_scenario("pi-sine"), str(ROOT / "programs" / "seed-sine-pvc.toml"))
+    scenario, problem = with_program(get_scenario("pi-sine"), str(program))
     assert problem is None
-    result = run_on_bus(scenario, bus=bus, mode="lockstep", duration_s=6.0, announce=lambda _: None)
+    result = run_on_bus(scenario, bus=bus, mode="lockstep", duration_s=2.2, announce=lambda _: None)
+    local = run_scenario(scenario, duration_s=2.2)
     m, trace = result.metrics, result.trace
-    assert m["first_out"] == "none"
-    assert m["amplitude_control"] == "peak_valley" and "phase_lead_end_deg" not in m
-    assert 0.94 < m["amplitude_gain_end"] < 0.97 and abs(m["mean_correction_end_n"]) < 500.0
-    last = trace.f_l[(trace.t >= 4.0) & (trace.t < 5.0)]  # the program's cycle 5 (the trace starts at enable)
-    assert abs(last.max() - 30e3) < 0.005 * 30e3 and abs(last.min() + 30e3) < 0.005 * 30e3
+    assert m["first_out"] == "none" and m["amplitude_control"] == "amplitude_phase"
+    # measured: lead +25.45 deg, gain 1.0919, mean correction 5 N: the plain pi's 25 deg and 8 % taken back
+    assert 24.0 < m["phase_lead_end_deg"] < 27.0 and m["amplitude_gain_end"] == pytest.approx(1.092, abs=0.005)
+    assert abs(m["mean_correction_end_n"]) < 50.0
+    ratio, lead, _ = sine_response_per_cycle(trace.f_l, trace.dt, amplitude=20e3, frequency=5.0)
+    ratio_local, lead_local, _ = sine_response_per_cycle(local.trace.f_l, local.trace.dt, amplitude=20e3, frequency=5.0)
+    assert abs(ratio[9]) < 0.005 and abs(lead[9]) < 0.5, (ratio, lead)  # the program's time is the trace's
+    # the same corrections as in process (the bus's pressures are quantised to 0.01 bar)
+    assert np.allclose(ratio, ratio_local, atol=2e-5) and np.allclose(lead, lead_local, atol=0.01)
 
 
 def test_a_watchdog_closure_is_reported_with_the_longest_gaps_on_the_bus():

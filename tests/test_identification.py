@@ -21,7 +21,8 @@ import pytest
 
 from benchio.bench_file import load_bench, with_factors
 from hil.closed_loop import controller_config_for
-from hil.identification import CommissioningRecord, IdentificationError, fit_load, identify
+from benchio.io_profile import load_profile
+from hil.identification import CommissioningRecord, IdentificationError, fit_load, identify, readings_derived_by
 from hil.identify_command import feed_forward_before_and_after
 from hil.in_process import run_scenario
 from hil.run_arguments import with_program
@@ -34,15 +35,16 @@ PROGRAM = ROOT / "programs" / "identify.toml"
 from hil.identification import true_parameters as _true
 
 
-def _identified(factors: dict[str, float]):
+def _identified(factors: dict[str, float], profile=None, derived=None):
     scenario, problem = with_program(get_scenario("comp1-sine"), str(PROGRAM))
     assert problem is None
     scenario = dataclasses.replace(scenario, plant_factors=tuple(factors.items()))
-    run = run_scenario(scenario)
+    run = run_scenario(scenario, profile=profile)
     assert run.first_out.name == "NONE"
     start = int(np.flatnonzero(run.states == 4)[0])
     config = controller_config_for(scenario)
-    return identify(CommissioningRecord.of_run(run, start=start), config), config
+    derived = readings_derived_by(profile) if derived is None else derived
+    return identify(CommissioningRecord.of_run(run, start=start, derived=derived), config), config
 
 
 def test_a_valve_off_its_datasheet_and_a_stiffer_specimen_are_found_and_ff_then_tracks():
@@ -56,6 +58,24 @@ def test_a_valve_off_its_datasheet_and_a_stiffer_specimen_are_found_and_ff_then_
     # ff on this plant: 741 N with the datasheet, 12 N told the estimates (goal after identify: <= 40 N)
     before, after = feed_forward_before_and_after(ident, factors, None)
     assert before > 500.0 and after <= 25.0, (before, after)
+
+
+def test_a_rig_without_spool_monitor_or_velocity_transducer_is_identified_from_what_it_measures():
+    """The foreign rig (profiles/foreign_rig.toml) has neither: the firmware derives v_p from x_p
+    and x_v from its valve model. The fits then differentiate x_p offline and fit the valve's lag
+    with the chambers, from the pressures (a plant whose valve is 25 % faster and less damped than
+    its datasheet, k_v 1.3x, beta 0.8x; measured: 1.3 % worst, zeta_v). Taken for measurements,
+    the firmware's own estimates put zeta_v 35 % off, the mass 14 %, beta 10 %, F_c 8 %."""
+    profile = load_profile(ROOT / "profiles" / "foreign_rig.toml")
+    assert readings_derived_by(profile) == ("v_p", "x_v")
+    factors = {"q_n": 1.3, "omega_v": 1.25, "zeta_v": 0.8, "beta": 0.8}
+    true = _true(with_factors(load_bench(), factors))
+    ident, _ = _identified(factors, profile)
+    for name, value in true.items():
+        assert ident[name].value == pytest.approx(value, rel=0.03), name  # goal 5 % (omega_v 15 %)
+    naive, _ = _identified(factors, profile, derived=())
+    off = {name: abs(naive[name].value / true[name] - 1.0) for name in ("zeta_v", "mass", "beta")}
+    assert off["zeta_v"] > 0.2 and off["mass"] > 0.07 and off["beta"] > 0.05, off
 
 
 def test_a_test_without_excitation_is_refused_not_fitted():
