@@ -175,7 +175,7 @@ class AmplitudePhaseController:
         """The program stopped running: the cycle under way does not count."""
         self._clean = False
 
-    def observe(self, cycles: int, f_ref: float, f_measured: float, f_ref_rate: float = 0.0) -> None:
+    def observe(self, cycles: int, f_ref: float, f_measured: float, f_ref_rate: float) -> None:
         """One running sample: the program's completed cycles, its F_ref [N] and dF_ref/dt [N/s]
         (uncorrected) and the measured force [N]."""
         if cycles != self._cycle:

@@ -308,12 +308,12 @@ def test_the_first_amplitude_phase_update_is_the_gain_times_the_cycles_response(
 
 
 def test_a_large_amplitude_phase_error_moves_each_correction_by_its_step_only():
-    mean, amp, n, dt = 0.0, 10e3, 200, 1e-3
+    mean, amp, n, dt = 5e3, 10e3, 200, 1e-3
     gains = AmplitudeControlGains(gain=0.6, max_step=0.03, max_phase_step=np.radians(5.0))
     apc = AmplitudePhaseController(gains, dt)
 
     def response(j, _command):
-        return -4e3 + 0.5 * amp * np.sin(2 * np.pi * j / n - np.radians(40.0))
+        return mean - 4e3 + 0.5 * amp * np.sin(2 * np.pi * j / n - np.radians(40.0))
     for cycle in range(2):
         _sine_cycle(apc, cycle=cycle, n=n, dt=dt, mean=mean, amplitude=amp, response=response)
     apc.observe(2, mean, 0.0, 0.0)
@@ -401,3 +401,106 @@ def test_amplitude_phase_control_takes_sines_only_and_names_the_segment(tmp_path
     assert refused.value.key == "segment[0].shape" and "sines only" in str(refused.value)
     triangle.write_text(triangle.read_text().replace('"amplitude_phase"', '"peak_valley"'))
     assert load_program(triangle, dt=1e-3).amplitude_control == "peak_valley"
+
+
+def _play_sine(apc, *, k0: int, k1: int, dt: float, frequency: float, mean: float, amplitude: float, response):
+    """Samples k0..k1 of the program's sine as the runner counts its cycles (a cycle's window
+    need not be a whole number of samples); the measured force is ``response(command)``."""
+    omega = 2 * np.pi * frequency
+    for k in range(k0, k1):
+        f_ref, rate = mean + amplitude * np.sin(omega * k * dt), amplitude * omega * np.cos(omega * k * dt)
+        command, _ = apc.command(f_ref, rate)
+        apc.observe(int(np.floor(frequency * k * dt + 1e-9)), f_ref, response(command), rate)
+
+
+def test_a_mean_far_above_the_amplitude_with_cycles_of_no_whole_samples_is_brought_to_the_program():
+    """3 Hz at 1 kHz: windows of 333 and 334 samples, so the sums over a cycle are not whole
+    periods; about a 50 kN mean, a 5 kN sine through a plant 0.9 (F_cmd - M) + M - 300 N. The centring of
+    the fundamentals (M_x, M_r) is what keeps the mean's 50 kN out of the phase: the response
+    lands on the program's sine (measured: within 7e-7 of the amplitude, phase 2e-9 rad)."""
+    dt, f, mean, amp = 1e-3, 3.0, 50e3, 5e3
+    apc = AmplitudePhaseController(AmplitudeControlGains(), dt)
+    seen = []
+
+    def plant(command):
+        seen.append(mean + 0.9 * (command - mean) - 300.0)
+        return seen[-1]
+    n = round(40 / f / dt)
+    _play_sine(apc, k0=0, k1=n, dt=dt, frequency=f, mean=mean, amplitude=amp, response=plant)
+    k = np.arange(n - 334, n)
+    reference = mean + amp * np.sin(2 * np.pi * f * k * dt)
+    assert np.max(np.abs(np.array(seen[-334:]) - reference)) < 2e-6 * amp
+    assert apc.g == pytest.approx(1 / 0.9, rel=1e-9) and abs(apc.phase) < 1e-8
+
+
+def test_a_cycle_with_nothing_to_measure_updates_nothing_and_a_one_newton_sine_is_still_controlled():
+    dt, n = 1e-3, 100
+    for control in (AmplitudePhaseController(AmplitudeControlGains(), dt), PeakValleyCompensator(AmplitudeControlGains())):
+        for cycle in range(3):  # a dwell at 0 N: no sine to measure against
+            for k in range(n):
+                control.observe(cycle, 0.0, 100.0 * np.sin(2 * np.pi * k / n), 0.0)
+        assert control.corrected_cycles == 0 and control.command(0.0, 0.0) == (0.0, 0.0)
+    apc = AmplitudePhaseController(AmplitudeControlGains(), dt)
+    for cycle in range(3):  # a sine the force never follows (the valve shut): nothing to correct towards
+        _sine_cycle(apc, cycle=cycle, n=n, dt=dt, mean=0.0, amplitude=10e3, response=lambda j, c: 0.0)
+    assert apc.corrected_cycles == 0 and (apc.g, apc.phase, apc.d) == (1.0, 0.0, 0.0)
+    for control in (AmplitudePhaseController(AmplitudeControlGains(), dt), PeakValleyCompensator(AmplitudeControlGains())):
+        for cycle in range(3):  # 1 N: small, and still a sine to bring to the program
+            for k in range(cycle * n, (cycle + 1) * n):
+                theta = 2 * np.pi * k / n
+                f_ref, rate = np.sin(theta), 2 * np.pi / (n * dt) * np.cos(theta)
+                command, _ = control.command(f_ref, rate)
+                control.observe(cycle, f_ref, 0.9 * command, rate)
+        assert control.corrected_cycles == 1 and control.g > 1.0
+
+
+def test_a_slow_sine_is_controlled_too():
+    """0.1 Hz (omega 0.63 rad/s), a plant 30 deg late: the lead is given from the first counted cycle."""
+    dt, n = 0.01, 1000
+    apc = AmplitudePhaseController(AmplitudeControlGains(), dt)
+    late = lambda j, _c: 1e4 * np.sin(2 * np.pi * j / n - np.radians(30.0))  # noqa: E731
+    for cycle in range(4):
+        _sine_cycle(apc, cycle=cycle, n=n, dt=dt, mean=0.0, amplitude=1e4, response=late)
+    assert apc.phase == pytest.approx(2 * np.radians(5.0))  # cycles 1 and 2 counted, 5 deg each
+    assert apc.command(0.0, 1e4 * 2 * np.pi / (n * dt))[0] == pytest.approx(1e4 * np.sin(apc.phase))
+
+
+@pytest.mark.parametrize("change, resets", [
+    (dict(amplitude=10.1e3), False), (dict(amplitude=10.5e3), True),
+    (dict(mean=100.0), False), (dict(mean=500.0), True),
+    (dict(n=101), False), (dict(n=105), True),
+], ids=["amplitude+1%", "amplitude+5%", "mean+1%", "mean+5%", "period+1%", "period+5%"])
+def test_the_sine_is_new_when_its_amplitude_mean_or_period_moves_by_more_than_two_percent(change, resets):
+    dt = 1e-3
+    apc = AmplitudePhaseController(AmplitudeControlGains(), dt)
+
+    def late(j, _command, n=100, amp=10e3, mean=0.0):
+        return mean + 0.9 * amp * np.sin(2 * np.pi * j / n - 0.2)
+    for cycle in range(5):
+        _sine_cycle(apc, cycle=cycle, n=100, dt=dt, mean=0.0, amplitude=10e3, response=late)
+    before = (apc.g, apc.phase)
+    n, amp, mean = change.get("n", 100), change.get("amplitude", 10e3), change.get("mean", 0.0)
+    omega = 2 * np.pi / (n * dt)
+    for j in range(n):  # cycle 5 with the new sine, then cycle 6 opens
+        theta = 2 * np.pi * j / n
+        f_ref, rate = mean + amp * np.sin(theta), amp * omega * np.cos(theta)
+        command, _ = apc.command(f_ref, rate)
+        apc.observe(5, f_ref, mean + 0.9 * (command - mean), rate)
+    apc.observe(6, mean, mean, 0.0)
+    if resets:
+        assert (apc.g, apc.phase, apc.d) == (1.0, 0.0, 0.0)
+    else:
+        assert apc.g > before[0] and apc.corrected_cycles == 5  # cycles 1-4, then the changed one
+
+
+def test_an_affine_plant_about_a_large_mean_gives_exactly_its_gain_even_on_cycles_of_no_whole_samples():
+    """F = M + 0.97 (F_cmd - M): F - M_F = 0.97 (F_ref - M_ref) in every sample of any window, so H
+    is 0.97 with no phase whatever the window; 3 Hz at 1 kHz (333 and 334 samples), M = 50 kN."""
+    dt, f, mean, amp = 1e-3, 3.0, 50e3, 5e3
+    apc = AmplitudePhaseController(AmplitudeControlGains(), dt)
+    first = round(2 / f / dt) + 1  # cycle 1 closes at the first sample of cycle 2
+    _play_sine(apc, k0=0, k1=first, dt=dt, frequency=f, mean=mean, amplitude=amp,
+               response=lambda command: mean + 0.97 * (command - mean))
+    assert apc.corrected_cycles == 1
+    assert apc.last_response[0] == pytest.approx(0.97, rel=1e-12) and abs(apc.last_response[1]) < 1e-12
+    assert apc.g == pytest.approx(0.97 ** -0.6, rel=1e-12) and abs(apc.phase) < 1e-12
