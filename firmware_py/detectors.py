@@ -67,23 +67,10 @@ class Inputs:
     tracking_error: float = 0.0  # |f_ref - f_fb| [N]
 
 
-class Persistence:
-    """Counts consecutive samples of a condition; ``update`` is True once it reached ``n``."""
-
-    __slots__ = ("n", "count")
-
-    def __init__(self, n: int):
-        self.n, self.count = n, 0
-
-    def update(self, condition: bool) -> bool:
-        self.count = self.count + 1 if condition else 0
-        return self.count >= self.n
-
-
 class Detector:
     """What the supervisor calls on every detector: ``update(x)`` once per sample (a code or 0),
-    ``present`` (ActiveDetectors bits), ``action(code)``, and ``resume(x)`` after a reported trip
-    (0: nothing more this sample)."""
+    ``present`` (ActiveDetectors bits, 0 until the first update sets them), ``action(code)``, and
+    ``resume(x)`` after a reported trip (0: nothing more this sample)."""
 
     present = 0
 
@@ -152,7 +139,6 @@ class LimitDetectors(Detector):
         self._dirty = True  # some limit may hold a count or a present bit
         self._next = len(limits)  # the limit resume() goes on with
         self._tripped: LimitDetector | None = None
-        self.present = 0
 
     def update(self, x: Inputs) -> int:
         values = self._values(x)
@@ -188,11 +174,10 @@ class ConditionDetector(Detector):
     """One code, one action: a condition function with persistence (``condition(x)`` -> bool or
     None when not evaluable this sample)."""
 
-    def __init__(self, code: FaultCode, action: TripAction, persistence: int, condition, needs: int = 0):
+    def __init__(self, code: FaultCode, action: TripAction, persistence: int, condition, needs: int):
         self.code, self._action, self.condition, self.needs = code, action, condition, needs
         self._n, self._in_a_row = persistence, 0
         self._bit = bit(code)
-        self.present = 0
 
     def update(self, x: Inputs) -> int:
         present = False if x.invalid & self.needs else self.condition(x)
@@ -203,12 +188,6 @@ class ConditionDetector(Detector):
 
     def action(self, code: int) -> TripAction:
         return self._action
-
-
-def friction_force(v_p: float, c: ControllerConfig) -> float:
-    """Stribeck friction with the tanh regularisation of eq 4.14 [N] (the datasheet's values)."""
-    stribeck = c.f_c + (c.f_s - c.f_c) * math.exp(-abs(v_p) / c.c_s)
-    return math.tanh(v_p / c.gamma) * stribeck + c.b_v * v_p
 
 
 class CellPlausibility(Detector):
@@ -225,14 +204,13 @@ class CellPlausibility(Detector):
         self._bit = bit(self.code)
         self._alpha = config.dt / (self.TAU_S + config.dt)
         self._dt, self._mass = config.dt, config.mass
-        # friction_force's terms (eq 4.14), each computed as it does
+        # the terms of eq 4.14's friction with the datasheet's values
         self._f_c, self._f_s_minus_c, self._c_s = config.f_c, config.f_s - config.f_c, config.c_s
         self._gamma, self._b_v = config.gamma, config.b_v
         self._v_prev: float | None = None
         self._accel = 0.0
         self.needs = mask("p_a", "p_b", "v_p", "f_cell")
         self.envelope = config.safety.soft_limits.envelope
-        self.present = 0
         self.residual = 0.0
 
     def update(self, x: Inputs) -> int:
@@ -250,7 +228,7 @@ class CellPlausibility(Detector):
             self._in_a_row, self.present = 0, 0
             return 0
         friction = (math.tanh(v_p / self._gamma) * (self._f_c + self._f_s_minus_c * math.exp(-abs(v_p) / self._c_s))
-                    + self._b_v * v_p)  # friction_force(v_p, config)
+                    + self._b_v * v_p)  # eq 4.14
         self.residual = s.f_cell - (self._mass * self._accel + x.f_l + friction)
         present = abs(self.residual) > self.tolerance
         self.present = self._bit if present else 0
@@ -288,7 +266,6 @@ class FrozenSensor(Detector):
         self._last: list = [None] * len(self.WATCHED)  # per watched reading, in WATCHED order
         self._count = [0] * len(self.WATCHED)
         self.needs = mask("v_p")
-        self.present = 0
         self.frozen: str | None = None
         self._f_ref_prev: float | None = None
 
@@ -334,7 +311,6 @@ class MotionConsistency(Detector):
         self._bit = bit(self.code)
         self._tolerance = spec.tolerance
         self.needs = mask("x_p", "v_p")
-        self.present = 0
         self.residual = 0.0
 
     def update(self, x: Inputs) -> int:
@@ -383,7 +359,6 @@ class SupplyWindow(Detector):
         self.entered = False  # p_S has been in the window since the last level change
         self._since_change = 0
         self.needs = mask("p_s", "p_t")
-        self.present = 0
 
     def _window(self, level: PowerLevel) -> tuple[float, float] | None:
         if level == PowerLevel.HIGH:
@@ -394,7 +369,7 @@ class SupplyWindow(Detector):
 
     def window(self, level: PowerLevel) -> tuple[float, float] | None:
         """(lowest, highest) p_S [Pa] of a power level's window; None when off."""
-        return self._windows.get(level) if level in self._windows else self._window(level)
+        return self._windows.get(level)
 
     def in_window(self, p_s: float, level: PowerLevel) -> bool:
         w = self.window(level)
@@ -414,7 +389,7 @@ class SupplyWindow(Detector):
         supply_bad = False
         if self.level != PowerLevel.OFF:
             self._since_change += 1
-            w = self._windows.get(self.level) if self.level in self._windows else self._window(self.level)
+            w = self._windows.get(self.level)
             inside = w is not None and w[0] <= s.p_s <= w[1]  # in_window(s.p_s, self.level)
             if inside:
                 self.entered = True
@@ -448,7 +423,6 @@ class SpecimenBreak(Detector):
         self._bit = bit(self.code)
         self._v_p_bit = mask("v_p")
         self.needs = mask("f_cell", "x_p")
-        self.present = 0
         self.loaded = False  # the cell has carried drop_arm since force control began
         self._idle_from: float | None = None  # x_p where the cell last left |F| > idle_force
 
@@ -520,7 +494,6 @@ class SpoolFollowing(Detector):
         self._n, self._in_a_row = spec.persistence, 0
         self._bit = bit(self.code)
         self.needs = mask("x_v")
-        self.present = 0
 
     def update(self, x: Inputs) -> int:
         if x.invalid & self.needs:
@@ -559,7 +532,6 @@ class FlowBalance(Detector):
         self.needs = mask("p_a", "p_b", "p_s", "p_t", "x_p", "v_p", "x_v")
         self._bit = bit(self.code)
         self._max_velocity, self._max_spool = spec.max_velocity, spec.max_spool
-        self.present = 0
         self.residual = (0.0, 0.0)  # unexplained outflow of A, inflow into B [m^3/s]
 
     def _flows(self, s: SensorSample) -> tuple[float, float]:
@@ -615,7 +587,6 @@ class ValveSaturation(Detector):
         self.samples = max(1, round(spec.upper / config.dt))
         self._in_a_row = 0
         self._bit = bit(self.code)
-        self.present = 0
 
     def update(self, x: Inputs) -> int:
         present = x.loop_closed and x.saturated_prev

@@ -248,6 +248,9 @@ def safety_from_flat(flat: dict, fail) -> SafetyConfig:
     """The SafetyConfig of a flattened controller file (keys ``safety.*``); ``fail(key, problem)``
     makes the error to raise."""
     v = check(flat, KEYS, fail, prefix="safety.")
+    if v["safety.specimen_break.idle_force_kn"] >= v["safety.specimen_break.drop_arm_kn"]:
+        raise fail("safety.specimen_break.idle_force_kn", "must be below drop_arm_kn (an unloaded cell "
+                   "cannot arm the break criteria)")
     return SafetyConfig(
         hold=v["safety.hold"],
         position_gain=v["safety.position_hold_gain_per_m"],

@@ -84,6 +84,7 @@ def broken(tmp_path, old: str, new: str):
     ('model = "chambers"', 'model = "exact"', "gains.ff.model"),
     ("pressure_bar = 400.0", "pressure_bar = nan", "limits.pressure_bar"),
     ('feedback = "pressure"', 'feedback = "cell"', "loop.feedback"),  # not tuned yet: refused, said why
+    ("idle_force_kn = 0.5", "idle_force_kn = 5.0", "safety.specimen_break.idle_force_kn"),  # not below drop_arm
 ])
 def test_broken_files_raise_config_error_naming_the_key(tmp_path, old, new, key):
     with pytest.raises(ConfigError) as info:
