@@ -36,7 +36,7 @@ import can
 
 from benchio import stats_file
 from benchio.realtime import sleep_until
-from dbc import BenchCodec, E2ECounterError, FrameError, TransducerSample, ValveCommand
+from dbc import BenchCodec, FrameError, TransducerSample, ValveCommand
 from dbc.frames import SAMPLE_INDEX_MODULO, HydraulicCommand, transducer_sample_of
 from plant_sim.faults import FaultInjector
 from plant_sim.simulator import PlantSample, PlantSimulator
@@ -149,22 +149,17 @@ class BenchIO:
         if msg.arbitration_id not in (self._valve_id, self._power_id) or msg.is_error_frame or msg.is_remote_frame:
             self.stats.ignored += 1
             return False
-        if msg.arbitration_id == self._valve_id:
-            values = self._decode_valve(msg)  # the codec's hot path; None: decode names the failed check
-            if values is not None:
-                try:
-                    if not self.codec.counter_is_next(msg.arbitration_id, msg.data[1] & 0x0F):
-                        self.codec.check_counter(msg)
-                except E2ECounterError as exc:
-                    return self._dropped(exc)
-                return self._valve_command(ValveCommand(u_v=values[0], enable=values[1], sample_index=values[2]))
+        if msg.arbitration_id == self._power_id:
+            return self.receive_power(msg)
+        values = self._decode_valve(msg)  # the codec's hot path; None: decode names the failed check
         try:
-            frame = self.codec.decode(msg)
+            if values is None:
+                self.codec.decode(msg)  # raises the FrameError the hot path found
+            if not self.codec.counter_is_next(msg.arbitration_id, msg.data[1] & 0x0F):
+                self.codec.check_counter(msg)
         except FrameError as exc:
             return self._dropped(exc)
-        if isinstance(frame, HydraulicCommand):
-            return self._power_command(frame)
-        return self._valve_command(frame)
+        return self._valve_command(ValveCommand(u_v=values[0], enable=values[1], sample_index=values[2]))
 
     def receive_power(self, msg: can.Message) -> bool:
         """A HydraulicCommand frame (the power unit's); False."""
@@ -438,7 +433,7 @@ class RealtimePlantNode(_PlantNode):
         while True:
             remaining = due - clock()
             if remaining > margin:  # sleep in the bus's wait: a frame or the start of the poll phase
-                msg = recv(timeout=remaining - margin if margin > 0.0 else remaining)
+                msg = recv(timeout=remaining - margin)  # margin 0: up to the deadline
                 if msg is None:
                     continue
             else:
