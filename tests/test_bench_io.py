@@ -394,9 +394,6 @@ def _signal_after_period(b: BenchIO, at: int) -> None:
 
 def _run_with_inbox(tmp_path, text: str, at: int, n: int = 400, faults: FaultSchedule | None = None):
     """The lockstep node against the firmware's handler; SIGUSR1 (this process) at sample ``at``."""
-    import os
-    import signal as signals
-
     inbox = tmp_path / "inbox.txt"
     inbox.write_text(text)
     b = bench_io(faults=faults)
@@ -1113,7 +1110,6 @@ def test_the_inbox_is_read_as_utf_8_whatever_the_locale(tmp_path, signal_handler
 
 def test_sigusr1_injects_the_inboxs_fault_in_a_realtime_run_and_reports_it_on_the_nodes_log(
         clock, tmp_path, capsys):
-    import os
     import signal as signals
 
     at, n = 5, 10
