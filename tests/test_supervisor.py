@@ -18,7 +18,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from dbc import BenchCodec, BenchCommand, BenchReference
-from dbc.vocabulary import FIRST_DETECTOR, BenchState, FaultCode, PowerLevel, RefusalReason, Request, TripAction
+from dbc.vocabulary import (FIRST_DETECTOR, BenchState, FaultCode, PowerLevel, ProgramState, RefusalReason, Request,
+                            TripAction)
 from firmware_py.bench_states import Event
 from firmware_py.controller_config import load_controller_config
 from firmware_py.detectors import FrozenSensor, Inputs, soft_limit
@@ -862,3 +863,469 @@ def test_a_non_finite_reading_the_law_does_not_need_still_interlocks_while_the_l
     c = rig.step(replace(reading(), f_cell=math.nan))
     assert (rig.state, rig.sup.first_out, c.enable, c.u_v) == (S.FAULT_DISABLED, FaultCode.NON_FINITE, False, 0.0)
     assert rig.sup.invalid == 1 << SENSOR_BIT["f_cell"]
+
+
+# -- what the supervisor records and says, and its edges (issue 13: mutation testing) -------------
+
+class Logged(Rig):
+    """A Rig whose supervisor logs to a string, and which checks at each step and request that
+    every state transition is recorded at the time of the sample or request that caused it."""
+
+    def __init__(self, config=QUIET, **request):
+        import io
+
+        self.out = io.StringIO()
+        super().__init__(config)
+        self.sup.log = self.out
+        if request:
+            self.request(**request)
+
+    def _checked(self, act):
+        before, now = len(self.sup.machine.history), self.now
+        result = act()
+        new = self.sup.machine.history[before:]
+        assert [t for t, *_ in new] == [now] * len(new)
+        if new:
+            assert self.sup.machine.entered_at == now
+        return result
+
+    def request(self, **changes) -> None:
+        self._checked(lambda: super(Logged, self).request(**changes))
+
+    def step(self, sample, n: int = 1):
+        command = None
+        for _ in range(n):
+            command = self._checked(lambda: super(Logged, self).step(sample))
+        return command
+
+    @property
+    def said(self) -> list[str]:
+        return self.out.getvalue().splitlines()
+
+
+class FakeLaw:
+    """A law that answers with the real law's output, changed: ``u_v`` and / or ``fault``."""
+
+    def __init__(self, law, **changes):
+        self.law, self.changes, self.adapting = law, changes, None
+
+    def reset(self, f_measured: float) -> None:
+        self.law.reset(f_measured)
+
+    def step(self, s, f_ref, rate):
+        return replace(self.law.step(s, f_ref, rate), **self.changes)
+
+
+def test_the_log_says_each_step_of_a_session_with_its_figures():
+    rig = Logged(hydraulic_request="high")
+    rig.step(reading(12345.0), 2)
+    rig.request(enable=True, hold=True)
+    rig.step(reading(12345.0), 2)
+    rig.request(hold=False)
+    rig.step(reading(12345.0), 2)
+    rig.request(enable=False)
+    rig.step(reading(12345.0), 2)
+    assert rig.said == [
+        "firmware: hydraulic power high",
+        "firmware: enabled, law pi, holding 12.34 kN",
+        "firmware: active: reference hold",
+        "firmware: disabled by the bench PC; valve to 0",
+    ]
+
+
+def test_the_first_enable_without_a_low_one_is_refused_and_said_so():
+    rig = Logged()
+    rig.sup = Supervisor(QUIET, RAILS, log=rig.out)  # a restarted firmware: no Enable = 0 seen
+    rig.request(enable=True, hold=True, hydraulic_request="high")
+    assert rig.sup.refused == (Request.ENABLE, RefusalReason.NEEDS_ENABLE_EDGE)
+    rig.step(reading(), 3)
+    assert rig.state == S.DISABLED and rig.commands[-1].enable is False
+    assert ("firmware: refused enable: needs_enable_edge (this firmware arms only on an Enable it has seen "
+            "rise: send Enable = 0 first (a restarted firmware stays DISABLED))") in rig.said
+    rig.request(enable=False)
+    rig.request(enable=True)
+    rig.step(reading())
+    assert rig.state == S.HOLD
+
+
+def test_a_pending_enable_in_init_is_reported_not_ready_while_the_readings_are_invalid():
+    rig = Logged(enable=True, hold=True, hydraulic_request="high")
+    bad = at_rail("p_a")
+    rig.step(bad, 2)
+    assert rig.state == S.INIT and rig.sup.refused == (Request.ENABLE, RefusalReason.NOT_READY)
+    disabled = Logged(hydraulic_request="high")  # nothing requested: nothing refused
+    disabled.step(bad, 2)
+    assert disabled.sup.refused == (Request.NONE, RefusalReason.NONE)
+    rig.step(reading())
+    assert rig.state == S.HOLD and rig.sup.refused == (Request.NONE, RefusalReason.NONE)
+
+
+def test_a_trip_is_recorded_with_its_code_action_sample_and_detail_and_said():
+    rig = Logged(enable=True, hold=True, hydraulic_request="high")
+    rig.step(reading(), 3)
+    beyond = reading(x_p=1.01 * SC.position.upper)
+    rig.step(beyond)
+    trip = rig.sup.trips[-1]
+    assert (trip.code, trip.action, trip.sample) == (FaultCode.POSITION_UPPER, SC.position.upper_action, 4)
+    assert trip.detail.startswith("position_upper at F = ") and "x_p = 323.2 mm" in trip.detail
+    assert f"firmware: FAULT position_upper ({int(FaultCode.POSITION_UPPER)}), interlock: {trip.detail}" in rig.said
+    assert rig.sup.first_out == FaultCode.POSITION_UPPER and rig.sup.trip_action == TripAction.INTERLOCK
+
+
+@pytest.mark.parametrize("code", [FaultCode.SENSOR_TIMEOUT, FaultCode.SENSOR_E2E, FaultCode.SENSOR_RANGE,
+                                  FaultCode.NON_FINITE, FaultCode.SAMPLE_SEQUENCE, FaultCode.LOOP_OVERRUN,
+                                  FaultCode.INTERNAL, FaultCode.BENCH_PC_TIMEOUT])
+def test_an_outer_fault_interlocks_unless_told_its_action_and_is_recorded_at_its_time(code):
+    rig = Logged(enable=True, hold=True, hydraulic_request="high")
+    rig.step(reading(), 3)
+    before = len(rig.sup.machine.history)
+    rig.sup.fault(code, "the outer layer's words", 0.123)
+    assert {t for t, *_ in rig.sup.machine.history[before:]} == {0.123}
+    assert rig.sup.trips[-1] == type(rig.sup.trips[-1])(int(code), TripAction.INTERLOCK, 3, "the outer layer's words")
+    assert rig.state == S.FAULT_DISABLED and rig.sup.power == PowerLevel.OFF
+    held = Logged(enable=True, hold=True, hydraulic_request="high")
+    held.step(reading(), 3)
+    held.sup.fault(code, "told", 0.5, action=TripAction.HOLD)
+    assert held.state == S.FAULT_HOLD and held.sup.trip_action == TripAction.HOLD
+
+
+def test_a_reset_needs_a_rising_reset_and_only_one_resets():
+    """A latched fault whose cause has cleared stays latched while the bench PC's commands come
+    with ResetFault low, or held high after a reset."""
+    rig = Logged(enable=True, hold=True, hydraulic_request="high")
+    rig.step(reading(), 3)
+    rig.step(reading(x_p=1.01 * SC.position.upper))
+    rig.step(reading(), 3)
+    for _ in range(5):
+        rig.request(reset_fault=False)
+        rig.step(reading())
+    assert rig.state == S.FAULT_DISABLED
+    rig.request(reset_fault=True)
+    assert rig.state == S.DISABLED and "firmware: fault reset by the bench PC" in rig.said
+    rig.request(enable=False)
+    rig.request(enable=True)
+    rig.request(hydraulic_request="off")
+    rig.request(hydraulic_request="high")
+    rig.step(reading(), 2)
+    assert rig.state == S.HOLD
+    rig.step(reading(x_p=1.01 * SC.position.upper))
+    rig.step(reading(), 2)
+    for _ in range(3):  # still high from the last reset: no edge
+        rig.request(reset_fault=True)
+        rig.step(reading())
+    assert rig.state == S.FAULT_DISABLED
+    rig.request(reset_fault=False)
+    rig.request(reset_fault=True)
+    assert rig.state == S.DISABLED
+
+
+def test_a_reset_held_high_from_the_first_command_resets_a_fault_latched_before_it():
+    sup = Supervisor(QUIET, RAILS)
+    sup.on_sample(reading(), 0.0)
+    sup.fault(FaultCode.SENSOR_TIMEOUT, "silent", 0.001)
+    sup.on_sample(reading(), 0.002)  # a valid sample since: the cause has cleared
+    assert sup.state == S.FAULT_DISABLED
+    sup.on_bench_command(BenchCommand(enable=False, law="pi", hydraulic_request="off", reset_fault=True), 0.003)
+    assert sup.state == S.DISABLED
+
+
+def _logged_stop() -> Logged:
+    """HOLD at 0 N, then the bench PC's silence with the stop action (a cause a reset clears)."""
+    rig = Logged(enable=True, hold=True, hydraulic_request="high")
+    rig.step(reading(), 3)
+    rig.sup.fault(FaultCode.BENCH_PC_TIMEOUT, "silent", rig.now, action=TripAction.STOP)
+    assert rig.state == S.FAULT_REACTION
+    return rig
+
+
+def test_a_reset_during_the_stop_taper_is_refused_until_it_has_ended():
+    rig = Logged(enable=True, hold=False, hydraulic_request="high")
+    rig.step(reading(), 3)
+    assert rig.state == S.ACTIVE
+    rig.step(reading(x_p=0.0, v_p=1.01 * SC.velocity.upper), SC.velocity.persistence)  # velocity: interlock
+    assert rig.state == S.FAULT_DISABLED
+    stop = _logged_stop()
+    stop.step(reading())
+    stop.reset()
+    assert stop.state == S.FAULT_REACTION
+    n = max(1, round(SC.stop_taper_s / DT))
+    stop.step(reading(), n - 2)
+    assert stop.state == S.FAULT_REACTION
+    stop.step(reading())
+    assert stop.state == S.FAULT_HOLD
+    stop.reset()
+    assert stop.state == S.DISABLED
+
+
+def test_power_off_with_the_reset_of_a_stop_turns_the_power_off():
+    """A stop keeps the hydraulics on; a reset sent with the power request off must not leave them on."""
+    rig = _logged_stop()
+    rig.step(reading(), max(1, round(SC.stop_taper_s / DT)))
+    assert rig.state == S.FAULT_HOLD and rig.sup.power == PowerLevel.HIGH
+    rig.request(hydraulic_request="off", reset_fault=True)
+    rig.step(reading())
+    assert rig.state == S.DISABLED and rig.sup.power == PowerLevel.OFF
+    assert "firmware: hydraulic power off" in rig.said
+
+
+def test_an_interlock_with_power_requested_blocks_it_and_says_why_a_new_one_is_refused():
+    rig = Logged(enable=True, hold=True, hydraulic_request="high")
+    rig.step(reading(), 3)
+    rig.step(reading(x_p=1.01 * SC.position.upper))
+    assert rig.sup.refused == (Request.POWER_ON, RefusalReason.FAULT_LATCHED)
+    rig.step(reading(), 3)
+    assert rig.sup.power == PowerLevel.OFF
+    rig.request(hydraulic_request="low")  # another level while latched: refused
+    rig.step(reading())
+    assert rig.sup.power == PowerLevel.OFF
+    off = Logged(enable=True, hold=True, hydraulic_request="high")  # interlocked with power off requested
+    off.step(reading(), 3)
+    off.request(hydraulic_request="off")
+    off.step(reading())
+    off.step(reading(x_p=1.01 * SC.position.upper))
+    off.request(hydraulic_request="high")
+    off.step(reading())
+    assert off.sup.power == PowerLevel.OFF and off.sup.refused == (Request.POWER_ON, RefusalReason.FAULT_LATCHED)
+    assert "firmware: refused power_on: fault_latched (reset first)" in off.said
+    off.request(hydraulic_request="off")
+    off.reset()
+    off.request(hydraulic_request="high")
+    off.step(reading())
+    assert off.sup.power == PowerLevel.HIGH  # no block: the request had gone off before
+
+
+def test_a_law_that_refuses_the_sample_interlocks_in_that_sample_and_says_which_fault():
+    rig = Logged(enable=True, hold=True, hydraulic_request="high")
+    rig.step(reading(), 3)
+    rig.sup.controller = FakeLaw(rig.sup.controller, fault=int(FaultCode.NON_FINITE))
+    c = rig.step(reading())
+    assert (c.u_v, c.enable, rig.state) == (0.0, False, S.FAULT_DISABLED)
+    trip = rig.sup.trips[-1]
+    assert (trip.code, trip.action, trip.sample) == (FaultCode.NON_FINITE, TripAction.INTERLOCK, 4)
+    assert trip.detail == "the control law refused the sample (non_finite)"
+
+
+@pytest.mark.parametrize("u", [1.5, -1.0000001, math.nan, math.inf])
+def test_a_command_outside_the_valve_range_is_the_last_guards_internal_fault(u):
+    rig = Logged(enable=True, hold=True, hydraulic_request="high")
+    rig.step(reading(), 3)
+    rig.sup.controller = FakeLaw(rig.sup.controller, u_v=u)
+    c = rig.step(reading())
+    assert (c.u_v, c.enable, rig.state, rig.sup.power) == (0.0, False, S.FAULT_DISABLED, PowerLevel.OFF)
+    trip = rig.sup.trips[-1]
+    assert (trip.code, trip.action, trip.sample, trip.detail) == (
+        FaultCode.INTERNAL, TripAction.INTERLOCK, 4, f"the law gave u_v = {u!r}")
+    for edge in (1.0, -1.0):
+        ok = Logged(enable=True, hold=True, hydraulic_request="high")
+        ok.step(reading(), 3)
+        ok.sup.controller = FakeLaw(ok.sup.controller, u_v=edge)
+        assert ok.step(reading()).u_v == edge and ok.state == S.HOLD
+
+
+def test_the_law_adapts_only_while_active():
+    rig = Logged(enable=True, hold=True, hydraulic_request="high")
+    rig.step(reading(), 2)
+    rig.sup.controller = law = FakeLaw(rig.sup.controller)
+    rig.step(reading())
+    assert law.adapting is False
+    rig.request(hold=False)
+    rig.step(reading())
+    assert law.adapting is True
+
+
+POSITION_HOLD = QUIET.with_changes(safety=replace(QUIET.safety, hold="position"))
+
+
+@pytest.mark.parametrize("dx", [0.0, 1e-3, -2e-3, 0.05, -0.05])
+def test_a_position_hold_commands_its_gain_times_the_position_error_within_the_valve_range(dx):
+    x0 = 0.01
+    rig = Logged(POSITION_HOLD, hydraulic_request="high")
+    rig.step(reading(x_p=x0))
+    rig.request(enable=True, hold=True)
+    rig.step(reading(x_p=x0))
+    assert rig.state == S.HOLD and rig.sup.position_hold
+    c = rig.step(reading(x_p=x0 + dx))
+    gain = SC.position_gain
+    expected = max(-1.0, min(1.0, gain * dx))
+    assert c.u_v == pytest.approx(expected, rel=1e-12, abs=1e-15) and c.enable and c.output is None
+    assert rig.sup._saturated_prev == (abs(expected) >= 1.0)
+
+
+def test_a_saturated_position_hold_trips_valve_saturation_after_its_time():
+    rig = Logged(POSITION_HOLD, hydraulic_request="high")
+    rig.step(reading(x_p=0.0))
+    rig.request(enable=True, hold=True)
+    rig.step(reading(x_p=0.0))
+    assert rig.sup.position_hold
+    n = round(SC.valve_saturation.upper / DT)
+    rig.step(reading(x_p=1.0 / SC.position_gain), n + 1)  # u = 1 exactly: saturated
+    assert FaultCode.VALVE_SATURATION in rig.sup.latched
+
+
+def test_the_open_loop_command_is_zero_disabled_with_a_zero_setpoint_and_the_spool_model_closed():
+    derived = Supervisor(QUIET, RAILS, derived=det_mask("x_v"))
+    for k in range(3):
+        c = derived.on_sample(reading(x_v=0.3), k * DT)
+        assert (c.u_v, c.enable, c.output, c.f_ref) == (0.0, False, None, 0.0)
+        assert derived.predicted_spool() == 0.0
+        assert derived.soft_limit_active is False
+
+
+def det_mask(*names: str) -> int:
+    return sum(1 << SENSOR_BIT[n] for n in names)
+
+
+def test_a_fresh_supervisor_is_in_init_with_power_off_and_nothing_latched_or_requested():
+    sup = Supervisor(QUIET, RAILS)
+    assert (sup.state, sup.power, sup.first_out, sup.trip_action) == (S.INIT, PowerLevel.OFF, FaultCode.NONE,
+                                                                      TripAction.NONE)
+    assert (sup.trips, sup.latched, sup.refused) == ([], set(), (Request.NONE, RefusalReason.NONE))
+    assert (sup.invalid, sup.present, sup.soft_limit_active, sup.controller) == (0, 0, False, None)
+    assert (sup.hold_force, sup.f_ref, sup.position_hold, sup.program_id, sup.samples) == (0.0, 0.0, False, 0, 0)
+    assert sup.bench_reference == BenchReference(amplitude=0.0, frequency=1.0, offset=0.0)
+    assert sup.machine.history[-1][0] == 0.0 and sup.machine.state == S.INIT
+    late = Supervisor(QUIET, RAILS, now=12.5)
+    assert late.machine.entered_at == 12.5 and {t for t, *_ in late.machine.history} == {12.5}
+
+
+def _with_programs(**request) -> Logged:
+    from firmware_py.program import default_library
+
+    rig = Logged()
+    rig.sup = Supervisor(QUIET, RAILS, log=rig.out, programs=default_library())
+    rig.request()
+    rig.request(hydraulic_request="high", **request)
+    return rig
+
+
+@pytest.mark.parametrize("program_id, kind", [(11, "PeakValleyCompensator"), (13, "AmplitudePhaseController")])
+def test_a_programs_amplitude_control_runs_in_the_supervisor_on_the_measured_force(program_id, kind):
+    """A loop whose force follows the command at 95 %: after two cycles the correction has raised
+    the command above the program's reference, and the program's own reference is kept apart."""
+    rig = _with_programs(enable=True, hold=True, reference_mode="scenario", scenario_id=program_id)
+    rig.step(reading(), 2)
+    rig.request(hold=False)
+    follow = lambda r: reading(0.95 * r.sup.f_ref)  # noqa: E731
+    rig.step(follow, 2600)
+    assert type(rig.sup.amplitude).__name__ == kind and rig.sup.program_id == program_id
+    assert rig.state == S.ACTIVE
+    assert rig.sup.amplitude.g > 1.0
+    peak = max(abs(c.f_ref) for c in rig.commands[-1000:])
+    assert peak > 30e3  # the command's amplitude beyond the program's 30 kN
+    assert max(abs(rig.sup.f_program), abs(rig.sup.f_ref)) <= 1.1 * 30e3
+    assert "firmware: active: reference scenario" in rig.said
+
+
+def test_a_program_without_amplitude_control_and_a_bench_pc_sine_have_none():
+    rig = _with_programs(enable=True, hold=True, reference_mode="sine")
+    rig.sup.on_bench_reference(BenchReference(amplitude=10e3, frequency=2.0, offset=1e3))
+    rig.step(reading(), 2)
+    rig.request(hold=False)
+    rig.step(reading(), 5)
+    assert rig.sup.amplitude is None and rig.sup.program_id == 0 and rig.state == S.ACTIVE
+    assert rig.sup.f_program == rig.sup.f_ref
+
+
+def _following(r) -> SensorSample:
+    """A force that follows the setpoint exactly."""
+    return reading(r.sup.f_ref)
+
+
+def test_a_program_stop_tapers_out_and_its_clearing_tapers_back_in_and_both_are_said():
+    rig = _with_programs(enable=True, hold=True, reference_mode="scenario", scenario_id=11)
+    rig.step(reading(), 2)
+    rig.request(hold=False)
+    rig.step(_following, 300)
+    rig.request(stop_program=True)
+    rig.step(_following, 3)
+    assert rig.sup.runner.state == ProgramState.TAPER_OUT
+    rig.step(_following, round(SC.stop_taper_s / DT) + 2)
+    assert rig.sup.runner.state == ProgramState.STOPPED and rig.commands[-1].f_ref == 0.0
+    rig.request(stop_program=False)
+    rig.step(_following, 3)
+    assert rig.sup.runner.state == ProgramState.TAPER_IN
+    assert "firmware: program stop: tapering to 0 N" in rig.said
+    assert "firmware: program resumed: tapering in" in rig.said
+    held = _with_programs(enable=True, hold=True, reference_mode="scenario", scenario_id=11, stop_program=True)
+    held.step(reading(), 5)  # a stop while not active does nothing
+    assert held.state == S.HOLD and "firmware: program stop: tapering to 0 N" not in held.said
+
+
+def test_hold_then_active_again_with_the_same_selection_goes_on_where_it_was():
+    rig = _with_programs(enable=True, hold=True, reference_mode="scenario", scenario_id=11)
+    rig.step(reading(), 2)
+    rig.request(hold=False)
+    rig.step(_following, 400)
+    runner = rig.sup.runner
+    rig.request(hold=True)
+    rig.step(_following, 10)
+    rig.request(hold=False)
+    rig.step(_following, 2)
+    assert rig.sup.runner is runner and "firmware: active: reference scenario (goes on)" in rig.said
+    rig.request(hold=True)
+    rig.step(_following, 2)
+    rig.request(hold=False, scenario_id=13)  # another selection: a new runner
+    rig.step(_following, 2)
+    assert rig.sup.runner is not runner and rig.sup.program_id == 13
+
+
+def test_an_activation_that_cannot_start_is_refused_with_its_reason_until_the_request_changes():
+    rig = _with_programs(enable=True, hold=True, reference_mode="scenario", scenario_id=99)
+    rig.step(reading(), 2)
+    rig.request(hold=False)
+    rig.step(reading(), 3)
+    assert rig.state == S.HOLD and rig.sup.refused[:2] == (Request.ACTIVATE, RefusalReason.CONFIG)
+    assert any(line.startswith("firmware: refused activate: config (") for line in rig.said)
+    rig.request(scenario_id=11)  # the selection changes, the request (ACTIVE) does not: still blocked
+    rig.step(reading(), 3)
+    assert rig.state == S.HOLD
+    rig.request(hold=True)
+    rig.request(hold=False)
+    rig.step(reading(), 2)
+    assert rig.state == S.ACTIVE and rig.sup.program_id == 11
+
+
+def test_the_stop_taper_gives_the_law_the_rate_of_the_raised_cosine():
+    rig = _logged_stop()
+    rates, refs = [], []
+
+    class Recording(FakeLaw):
+        def step(self, s, f_ref, rate):
+            rates.append(rate)
+            refs.append(f_ref)
+            return super().step(s, f_ref, rate)
+
+    rig.sup.controller = Recording(rig.sup.controller)
+    start = 20e3
+    rig2 = Logged(enable=True, hold=True, hydraulic_request="high")
+    rig2.step(reading(start), 3)
+    rig2.sup.controller = Recording(rig2.sup.controller)
+    rig2.sup.fault(FaultCode.BENCH_PC_TIMEOUT, "silent", rig2.now, action=TripAction.STOP)
+    n = round(SC.stop_taper_s / DT)
+    rig2.step(reading(start), n // 2 + 2)
+    k = n // 2  # mid-taper: the raised cosine's steepest point, rate = -start pi / (2 T)
+    assert rates[k] == pytest.approx(-start * math.pi / (2 * SC.stop_taper_s), rel=1e-3)
+    numeric = (refs[k + 1] - refs[k - 1]) / (2 * DT)
+    assert rates[k] == pytest.approx(numeric, rel=1e-3)
+
+
+def test_without_a_spool_monitor_the_spool_is_not_followed_and_without_v_p_motion_is_not_checked():
+    measured = Supervisor(QUIET, RAILS)
+    measured.on_sample(reading(x_v=0.3), 0.0)
+    assert 0.2 < measured.predicted_spool() < 0.3  # seeded at x_v, then one period of the closed valve
+    assert measured.spool in measured.detectors
+    derived = Supervisor(QUIET, RAILS, derived=det_mask("x_v", "v_p"))
+    derived.on_sample(reading(x_v=0.3), 0.0)
+    assert derived.predicted_spool() == 0.0
+    assert derived.spool not in derived.detectors and derived.motion not in derived.detectors
+    assert measured.motion in measured.detectors
+
+
+def test_with_load_cell_feedback_the_loop_force_is_the_cell():
+    sup = Supervisor(QUIET.with_changes(feedback="cell"), RAILS)
+    s = reading(12e3, residual=345.0)
+    sup.on_sample(s, 0.0)
+    assert sup.last_force == s.f_cell
+    pressure = Supervisor(QUIET, RAILS)
+    pressure.on_sample(s, 0.0)
+    assert pressure.last_force == pytest.approx(CONFIG.area_a * (s.p_a - CONFIG.alpha * s.p_b), rel=1e-12)
