@@ -1329,3 +1329,83 @@ def test_with_load_cell_feedback_the_loop_force_is_the_cell():
     pressure = Supervisor(QUIET, RAILS)
     pressure.on_sample(s, 0.0)
     assert pressure.last_force == pytest.approx(CONFIG.area_a * (s.p_a - CONFIG.alpha * s.p_b), rel=1e-12)
+
+
+def _held_at(force: float, **changes) -> Logged:
+    rig = Logged(enable=True, hold=True, hydraulic_request="high")
+    rig.step(reading(force, **changes), 5)
+    assert rig.state == S.HOLD
+    return rig
+
+
+def test_each_detectors_trip_detail_gives_its_figures_in_their_units():
+    rig = _held_at(10e3, x_p=0.012)
+    drop = reading(2.5e3, x_p=0.012)
+    rig.step(drop)
+    peak = max(abs(reading(10e3, x_p=0.012).f_cell), abs(drop.f_cell))
+    assert rig.sup.trips[-1].detail == (
+        f"specimen_break: F_cell = {drop.f_cell / 1e3:+.2f} kN (peak {peak / 1e3:.2f} kN in the last 3 samples), "
+        f"x_p = 12.0 mm, v_p = 0.000 m/s")
+    cell = _held_at(0.0)
+    cell.step(reading(0.0, residual=15e3), SC.cell_plausibility.persistence)
+    assert cell.sup.trips[-1].detail == "cell_plausibility: F_cell - model = +15.0 kN"
+    motion = _held_at(0.0)
+    motion.step(reading(0.0), SC.motion_consistency.window)
+    motion.step(reading(0.0, x_p=0.002), SC.motion_consistency.persistence)
+    assert motion.sup.trips[-1].detail == "motion_consistency: x_p against the integral of v_p differs by +2.00 mm"
+    s = reading(0.0, x_p=1.01 * SC.position.upper, v_p=0.0, x_v=0.125)
+    limit = _held_at(0.0)
+    limit.step(s)
+    assert limit.sup.trips[-1].detail == (
+        f"position_upper at F = {limit.sup.last_force / 1e3:.2f} kN, x_p = 323.2 mm, v_p = 0.000 m/s, "
+        f"p_A = {s.p_a / 1e5:.1f}, p_B = {s.p_b / 1e5:.1f}, p_S = 250.0 bar, x_v = 0.125")
+    assert f"p_A = {s.p_a / 1e5:.1f}" == "p_A = 74.7" and f"p_B = {s.p_b / 1e5:.1f}" == "p_B = 99.6"
+
+
+def test_an_invalid_reading_with_the_loop_closed_names_the_reading_and_the_rail():
+    rig = _held_at(0.0)
+    rig.step(at_rail("p_a"))
+    trip = rig.sup.trips[-1]
+    assert (trip.code, trip.action) == (FaultCode.SENSOR_RANGE, TripAction.INTERLOCK)
+    assert trip.detail == "invalid reading of p_a (at or beyond the transducer's rail)"
+    assert rig.sup.machine.history[-1][0] == rig.now - DT
+    unneeded = _held_at(0.0)
+    unneeded.step(at_rail("f_cell"))  # PI on pressure feedback: the cell is not needed
+    assert unneeded.state == S.HOLD
+
+
+def test_a_more_severe_trip_escalates_and_is_recorded_and_said():
+    rig = _logged_stop()
+    rig.step(reading(x_p=1.01 * SC.position.upper))
+    trip = rig.sup.trips[-1]
+    assert (trip.code, trip.action, trip.sample) == (FaultCode.POSITION_UPPER, TripAction.INTERLOCK, 4)
+    assert trip.detail.startswith("position_upper at F = ")
+    assert f"firmware: escalated to interlock by position_upper: {trip.detail}" in rig.said
+    assert rig.state == S.FAULT_DISABLED and rig.sup.first_out == FaultCode.BENCH_PC_TIMEOUT
+    assert rig.sup.machine.history[-1][0] == rig.now - DT
+
+
+def test_refusals_of_enable_and_reset_give_the_reason_and_the_figures():
+    off = Logged(enable=True, hold=True)
+    off.step(reading(), 2)
+    assert off.sup.refused == (Request.ENABLE, RefusalReason.HYDRAULICS_OFF)
+    assert "firmware: refused enable: hydraulics_off (request hydraulic power first)" in off.said
+    low = Logged(enable=True, hold=True, hydraulic_request="high")
+    low.step(reading(p_s=200 * BAR), 2)
+    assert low.sup.refused == (Request.ENABLE, RefusalReason.SUPPLY_NOT_AT_PRESSURE)
+    assert "firmware: refused enable: supply_not_at_pressure (p_S = 200.0 bar)" in low.said
+    bad = Logged(enable=True, hold=True, hydraulic_request="high")
+    bad.step(reading(), 1)
+    bad.request(enable=False)
+    bad.step(reading())
+    bad.request(enable=True)
+    bad.step(replace(reading(), v_p=RAILS["v_p"][1]))
+    assert bad.sup.refused == (Request.ENABLE, RefusalReason.FEEDBACK_INVALID)
+    assert "firmware: refused enable: feedback_invalid (invalid v_p)" in bad.said
+    latched = _held_at(0.0)
+    tank = reading(p_t=CONFIG.p_t + 2 * SC.supply_window.tank_tolerance)  # the tank check is armed at any level
+    latched.step(tank, SC.supply_window.persistence + 1)
+    assert latched.state == S.FAULT_DISABLED
+    latched.reset()
+    assert latched.sup.refused == (Request.RESET, RefusalReason.CAUSE_PRESENT)
+    assert "firmware: refused reset: cause_present (supply_window still present)" in latched.said
