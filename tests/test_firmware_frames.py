@@ -26,9 +26,11 @@ from hypothesis import strategies as st
 from dbc import BenchCodec, BenchCommand, BenchReference, ControllerStatus, SensorHydraulic, ValveCommand
 from dbc import e2e_protection as e2e
 from dbc.database import load_database
-from dbc.frames import HydraulicCommand, LoopTiming, SupervisorStatus
+from dbc.frames import AmplitudeControl, HydraulicCommand, LawAdaptation, LoopTiming, ProgramStatus, SupervisorStatus
 from dbc.vocabulary import BenchState, FaultCode, TripAction
+from firmware_py.controller_config import KvAdaptation
 from firmware_py.frame_io import FRAME_BUCKETS, FirmwareFrames
+from firmware_py.program import ProgramLibrary, default_library
 from firmware_py.node import FirmwareNode
 from plant_sim.bus_node import transducer_sample
 from test_supervisor import BAR, DT, QUIET, SC, bit, reading
@@ -625,3 +627,440 @@ def test_an_exception_in_the_handler_ends_in_the_safe_state_with_status_1(signal
     _tail_is_safe(frames)
     assert of(ControllerStatus, frames)[-1].fault_code == FaultCode.INTERNAL
     assert node.sup.first_out == FaultCode.INTERNAL and node.sup.trip_action == TripAction.INTERLOCK
+
+
+# --- issue 13: the safety paths, pinned frame by frame ------------------------------------------------
+
+def _stamped(messages: list[can.Message], t0: float, step: float = 1e-4) -> list[can.Message]:
+    """``messages`` with bus timestamps t0, t0 + step, ... (the order they arrive in)."""
+    for i, m in enumerate(messages):
+        m.timestamp = t0 + i * step
+    return messages
+
+
+def test_every_rejected_frame_counts_once_in_its_bucket_and_in_frame_errors():
+    link = running()
+    link.deliver([_flipped(m) for m in link.frames(20)], 20 * DT)  # 3 CRC failures
+    assert (link.fw.stats["crc_errors"], link.fw.stats["frame_errors"]) == (3, 3)
+    link.deliver([_flipped(link.pc.encode(link.command), 20) for _ in range(2)], 20 * DT)
+    assert (link.fw.stats["bench_errors"], link.fw.stats["frame_errors"]) == (2, 5)
+    link.deliver(link.frames(5), 20 * DT)  # an old sample, 3 stale frames
+    assert (link.fw.stats["stale_frames"], link.fw.stats["frame_errors"]) == (3, 8)
+    stats = link.fw.stats
+    assert sum(stats[b] for b in FRAME_BUCKETS) == stats["frames_in"]
+
+
+def test_a_range_error_adds_its_frame_readings_to_the_invalid_ones_and_trips_at_that_time():
+    """F_cell at its rail (bit 7, not needed by the PI on pressures), then a SensorHydraulic with
+    p_A beyond its DBC range: p_A, p_B, p_S (bits 0-2) join it in InvalidSensors at once."""
+    link = running(readings=lambda k: reading(f_cell=150e3 if k else None))
+    hydraulic = _beyond_range(link.frames(20)[0], "PressureA", 0xFFFF)
+    out = link.deliver([hydraulic], 20 * DT)
+    assert safe(out)
+    assert of(SupervisorStatus, out)[-1].invalid_sensors == (1 << 7) | 0b111
+    assert of(ControllerStatus, out)[-1].fault_code == FaultCode.SENSOR_RANGE
+    assert link.sup.machine.history[-1][0] == 20 * DT  # the transition at the frame's time
+
+
+def test_the_safe_command_echoes_the_last_sample_and_is_the_answer_to_its_repeat():
+    link = running()
+    out = link.decode(link.fw.on_timer(19 * DT + 3.1 * DT))
+    assert out[0] == ValveCommand(u_v=0.0, enable=False, sample_index=19)
+    assert link.fw.last_command == ValveCommand(u_v=0.0, enable=False, sample_index=19)
+    assert link.sup.machine.history[-1][0] == 19 * DT + 3.1 * DT
+    assert valve(link.sample(19)) == [ValveCommand(u_v=0.0, enable=False, sample_index=19)]  # a repeat
+    # The last statuses were sample 19's (the 20th sample): the idle ones are due 0.1 s after them.
+    assert link.decode(link.fw.on_timer(19 * DT + 0.099)) == []
+    idle = link.decode(link.fw.on_timer(19 * DT + 0.1005))
+    assert [type(f) for f in idle[:2]] == [ControllerStatus, SupervisorStatus]
+    assert idle[0].state == "fault_disabled" and idle[0].fault_code == FaultCode.SENSOR_TIMEOUT
+
+
+def test_shutdown_before_any_sample_sends_the_safe_frames_stamped_0():
+    fw = FirmwareFrames(QUIET, log=io.StringIO(), codec=codec())
+    out = [codec().decode(m, check_counter=False) for m in fw.shutdown(0.25)]
+    assert out[0] == ValveCommand(u_v=0.0, enable=False, sample_index=0)
+    assert [(c.level, c.sample_index) for c in of(HydraulicCommand, out)] == [("off", 0)]
+    assert of(ControllerStatus, out)[-1].state == "stopped"
+    assert fw.sup.machine.history[-1][0] == 0.25
+
+
+def test_shutdown_statuses_are_the_latest_the_idle_ones_follow_0_1_s_later():
+    link = running()
+    t = 19 * DT + 0.05
+    link.fw.shutdown(t)
+    assert link.sup.machine.history[-1][0] == t
+    assert link.fw.on_timer(t + 0.099) == []
+    assert of(ControllerStatus, link.decode(link.fw.on_timer(t + 0.1005)))[0].state == "stopped"
+
+
+def test_lockstep_a_conflict_before_an_outage_makes_the_resumed_sample_fault_sample_sequence():
+    """Conflicting frames in the silence say sample_sequence, also when the stream then resumes
+    far ahead (the far frames themselves are the stream going on, not out of sequence)."""
+    link = running("lockstep")
+    _conflicting(link)  # sample 20 refused
+    for k in range(21, 120):
+        link.frames(k)  # lost on the way
+    out = valve(link.sample(120))
+    assert out == [ValveCommand(u_v=0.0, enable=False, sample_index=120)]
+    assert (link.fw.state, link.sup.first_out) == (S.FAULT_DISABLED, FaultCode.SAMPLE_SEQUENCE)
+
+
+def test_lockstep_two_outages_after_a_stray_frame_are_two_resyncs_without_counter_errors():
+    """A lone stray frame (never counter-checked) is kept apart; the resumed stream's first complete
+    sample is taken, its frames resynchronise all three counters, and its first frame's timestamp
+    is the sample's start."""
+    link = running("lockstep")
+    stray = codec().encode_sensors(transducer_sample(70, reading()))[0]
+    assert link.deliver([stray], 20 * DT) == []
+    for k in range(20, 120):
+        link.frames(k)
+    first = _stamped(link.frames(120), 7.0)
+    assert valve(link.sample(120, first)) == [ValveCommand(u_v=0.0, enable=False, sample_index=120)]
+    assert link.fw.sample_started_at == 7.0
+    link.run(range(121, 130))
+    for k in range(130, 230):
+        link.frames(k)
+    commands = link.run(range(230, 240))
+    assert [c[0].sample_index for c in commands.values()] == list(range(230, 240))
+    assert (link.fw.stats["resyncs"], link.fw.stats["counter_errors"]) == (2, 0)
+    assert link.fw.samples == 20 + 10 + 10
+
+
+def test_an_old_sample_replayed_whole_is_dropped_and_moves_no_counter():
+    link = running()
+    old = [link.frames(k) for k in range(2)]  # recorded; the hub goes on from there
+    commands = {}
+    for k in range(20, 30):
+        frames = link.frames(k)
+        if k == 25:
+            frames = old[1] + frames
+        commands[k] = valve(link.sample(k, frames))
+    assert [(c[0].sample_index, c[0].enable) for c in commands.values()] == [(k, True) for k in range(20, 30)]
+    assert (link.fw.stats["stale_frames"], link.fw.stats["resyncs"], link.fw.stats["counter_errors"]) == (3, 0, 0)
+
+
+def test_a_resumed_stream_that_closes_the_loop_starts_its_timeouts_at_its_time():
+    """Disabled (loop open) through an outage, Enable rises: the resumed sample closes the loop, and
+    the sensor timeout counts from that sample's time."""
+    link = Link("lockstep", readings=at_rest, enable=False)
+    link.run(range(20))
+    assert link.fw.state == S.DISABLED
+    for k in range(20, 120):
+        link.frames(k)
+    link.bench_pc(120 * DT, replace(link.command, enable=True))
+    assert valve(link.sample(120))[0].enable
+    assert link.fw.state in (S.HOLD, S.ACTIVE)
+    link.fw.on_timer(120 * DT + 4.9)
+    assert link.sup.first_out == FaultCode.NONE
+
+
+def test_lockstep_silence_of_exactly_5_s_is_not_yet_a_timeout():
+    """The peer timeouts are "silent for more than": a timer exactly 5 s after the last sample and
+    the last BenchCommand trips nothing; the next one does (sensor timeout)."""
+    link = running("lockstep")
+    link.bench_pc(19 * DT)
+    assert valve(link.decode(link.fw.on_timer(19 * DT + 5.0))) == []
+    assert (link.fw.state, link.sup.first_out) == (S.ACTIVE, FaultCode.NONE)
+    out = link.decode(link.fw.on_timer(19 * DT + 5.001))
+    assert out[0] == ValveCommand(u_v=0.0, enable=False, sample_index=19)
+    assert link.sup.first_out == FaultCode.SENSOR_TIMEOUT
+
+
+def test_lockstep_a_sensor_timeout_with_idle_statuses_due_still_sends_the_safe_command_first():
+    link = running("lockstep")
+    out = link.decode(link.fw.on_timer(19 * DT + 5.1))  # the last statuses were 5 s ago
+    assert out[0] == ValveCommand(u_v=0.0, enable=False, sample_index=19)
+    assert [c.level for c in of(HydraulicCommand, out)][0] == "off"
+    assert of(ControllerStatus, out)[0].state == "fault_disabled"
+
+
+def test_a_bench_pc_trip_sends_its_statuses_once_and_trips_once_per_silence():
+    """Lockstep, samples 0.25 s apart (the statuses with sample 19 at 4.75 s), the bench PC silent
+    since 0: the timer at 5.1 s trips (stop) with one pair of statuses; the timers after it, within
+    the next 5 s, trip nothing more."""
+    link = Link("lockstep", heartbeat=False)
+    link.bench_pc(0.0)
+    for k in range(20):
+        link.deliver(link.frames(k), 0.25 * k)
+    assert link.fw.state == S.ACTIVE
+    out = link.decode(link.fw.on_timer(5.1))
+    assert [type(f) for f in out] == [ControllerStatus, SupervisorStatus]
+    assert (out[0].state, out[0].fault_code) == ("fault_reaction", FaultCode.BENCH_PC_TIMEOUT)
+    assert link.sup.machine.history[-1][0] == 5.1
+    trips = len(link.sup.trips)
+    link.deliver(link.frames(20), 5.15)
+    link.fw.on_timer(5.2)
+    link.fw.on_timer(9.0)
+    assert len(link.sup.trips) == trips and link.sup.first_out == FaultCode.BENCH_PC_TIMEOUT
+
+
+def test_idle_statuses_every_0_1_s_without_samples():
+    """No samples: ControllerStatus, SupervisorStatus, LoopTiming, ProgramStatus at 0, 0.1, 0.2 s
+    (the timer called every 50 ms), no HydraulicCommand (not before the first valid sample)."""
+    fw = FirmwareFrames(QUIET, log=io.StringIO(), codec=codec())
+    rx = codec()
+    sent = {t: [rx.decode(m, check_counter=False) for m in fw.on_timer(t)] for t in (0.0, 0.05, 0.1, 0.15, 0.2)}
+    kinds = {t: [type(f).__name__ for f in out] for t, out in sent.items()}
+    idle = ["ControllerStatus", "SupervisorStatus", "LoopTiming", "ProgramStatus"]
+    assert kinds == {0.0: idle, 0.05: [], 0.1: idle, 0.15: [], 0.2: idle}
+    status = sent[0.1][0]
+    assert (status.state, status.fault_code, status.f_ref, status.error) == ("init", 0, 0.0, 0.0)
+
+
+def test_answered_ends_the_sample_started_at_its_first_frame():
+    link = running()
+    frames = _stamped(link.frames(20), 3.5)
+    link.sample(20, frames)
+    assert link.fw.sample_started_at == 3.5
+    link.fw.answered(1e-4, 20 * DT)
+    assert link.fw.sample_started_at is None
+
+
+def test_deferred_follow_up_gives_the_same_frames_in_the_same_order_once():
+    """defer_follow_up: each answer is the ValveCommand alone, follow_up() the rest (once), the same
+    frames as without; the statuses it sends are the latest for the idle timer."""
+    deferred, plain = Link(), Link()
+    deferred.fw.defer_follow_up = True
+    for k in range(30):
+        now = k * DT
+        answer = deferred.sample(k)
+        rest = deferred.decode(deferred.fw.follow_up(now))
+        assert [type(f) for f in answer if not isinstance(f, (ControllerStatus, SupervisorStatus))][-1] is ValveCommand
+        assert deferred.fw.follow_up(now) == []
+        assert (answer[-1:] + rest) == plain.sample(k)[-len(answer[-1:] + rest):]
+    assert deferred.fw.on_timer(29 * DT + 0.5 * DT) == []
+
+
+def test_deferred_a_range_trip_before_the_follow_up_sends_statuses_that_count_for_the_idle_timer():
+    """Sample 0 closes the loop, its follow-up not yet sent; a range error at t = 0 trips with its
+    statuses: the idle ones are then not due before 0.1 s."""
+    link = Link(readings=at_rest)
+    link.fw.defer_follow_up = True
+    link.bench_pc(0.0)
+    assert valve(link.sample(0))[0].enable
+    out = link.deliver([_beyond_range(link.frames(1)[0], "PressureA", 0xFFFF)], 0.0)
+    assert safe(out) and of(ControllerStatus, out)[-1].state == "fault_disabled"
+    assert link.fw.on_timer(0.05) == []
+
+
+def test_a_fresh_handler_has_counted_nothing_and_answered_nothing():
+    fw = FirmwareFrames(QUIET, log=io.StringIO())
+    assert fw.stats == dict.fromkeys(FRAME_BUCKETS + ("frames_in", "frame_errors", "incomplete_samples",
+                                                      "stale_samples", "repeats", "bench_errors", "resyncs"), 0)
+    assert fw.last_command == ValveCommand(u_v=0.0, enable=False, sample_index=0)
+    assert (fw.sample_started_at, fw.last_index, fw.samples, fw.defer_follow_up) == (None, None, 0, False)
+    assert fw.follow_up(0.0) == []
+    with pytest.raises(ValueError):
+        FirmwareFrames(QUIET, mode="fast", log=io.StringIO())
+
+
+@pytest.mark.parametrize("frame, signal_name, raw, bits", [(1, "PistonPosition", 0x7FFF, 0b111 << 4),
+                                                           (2, "CellForce", 0x7FFFF, 1 << 7 | 1 << 3)],
+                         ids=["SensorMotion: x_p, v_p, x_v", "SensorForce: F_cell, p_T"])
+def test_a_range_error_marks_the_readings_its_frame_carries_invalid(frame, signal_name, raw, bits):
+    """The loop open (Enable low): the frame's readings are marked invalid, nothing trips."""
+    link = Link(readings=at_rest, enable=False)
+    link.run(range(5))
+    assert link.deliver([_beyond_range(link.frames(5)[frame], signal_name, raw)], 5 * DT) == []
+    assert link.sup.invalid & bits == bits and link.fw.state == S.DISABLED
+    assert link.fw.stats["range_errors"] == 1
+
+
+def test_loop_timing_rounds_to_the_microsecond_and_saturates_at_4095():
+    """One answer: median, p99 and maximum are that time (a quantile is the upper edge of its 1 us
+    bin, at most the maximum; the maximum rounded to the us); 10 ms is beyond the 12-bit fields: 4095."""
+    fw = FirmwareFrames(QUIET, log=io.StringIO())
+    rx = codec()
+    fw.answered(1000.4996e-6, 0.0)
+    timing = of(LoopTiming, [rx.decode(m, check_counter=False) for m in fw.on_timer(0.0)])
+    assert timing == [LoopTiming(median_us=1000, p99_us=1000, max_us=1000, deadline_misses=1)]
+    fw.answered(10e-3, 0.1)
+    timing = of(LoopTiming, [rx.decode(m, check_counter=False) for m in fw.on_timer(0.1)])
+    assert timing == [LoopTiming(median_us=1001, p99_us=4095, max_us=4095, deadline_misses=2)]  # its bin's upper edge
+    slow = FirmwareFrames(QUIET, log=io.StringIO())
+    slow.answered(10e-3, 0.0)
+    timing = of(LoopTiming, [rx.decode(m, check_counter=False) for m in slow.on_timer(0.0)])
+    assert timing == [LoopTiming(median_us=4095, p99_us=4095, max_us=4095, deadline_misses=1)]
+
+
+# --- issue 13: the status frames' contents, decoded field by field -------------------------------------
+
+def test_controller_status_carries_the_error_the_reference_and_the_law_output_while_closed_only():
+    """ForceError = F_ref - F (F: the measured load force, here the 10 kN sine) to the DBC's 10 N,
+    Saturated and Branch the law's output of that sample; with the loop open all three are 0."""
+    link = Link()
+    sent, law = {}, {}
+    for k in range(200):
+        sent[k] = link.sample(k)
+        law[k] = (bool(link.sup.last_output.saturated), int(link.sup.last_output.branch))
+    for k in (99, 199):
+        status = of(ControllerStatus, sent[k])[0]
+        force = 10e3 * math.sin(2 * math.pi * 2.0 * k * DT)
+        assert abs(status.error - (status.f_ref - force)) <= 10.0
+        assert (status.saturated, status.branch) == law[k]
+    assert of(ControllerStatus, sent[199])[0].saturated  # the open valve cannot follow this sine
+    link.command = replace(link.command, enable=False)
+    link.bench_pc(200 * DT)
+    status = of(ControllerStatus, link.sample(200))[0]  # the state change: at once
+    assert (status.state, status.saturated, status.branch, status.error) == ("disabled", False, 0, 0.0)
+
+
+def test_a_bench_command_is_answered_with_statuses_only_when_they_change():
+    fw = FirmwareFrames(QUIET, log=io.StringIO(), codec=codec())
+    pc, rx = codec(), codec()
+    command = BenchCommand(enable=False, law="pi")
+    first = [rx.decode(m, check_counter=False) for m in fw.on_message(pc.encode(command), 0.0)]
+    assert [type(f) for f in first] == [ControllerStatus, SupervisorStatus]
+    assert (first[0].state, first[0].fault_code, first[1].hydraulic_state) == ("init", 0, "off")
+    assert fw.on_message(pc.encode(command), 0.1) == []  # nothing changed
+
+
+@pytest.mark.parametrize("command, program_id, endless", [
+    (dict(reference_mode="sine", cycles=0), 0, True), (dict(reference_mode="sine", cycles=40), 0, False),
+    (dict(reference_mode="scenario", scenario_id=11), 11, True)], ids=["endless sine", "40 cycles", "program 11"])
+def test_program_status_every_100_samples_names_the_program_its_cycles_and_time_left(command, program_id, endless):
+    """ProgramId: 0 for a reference the bench PC shaped, else the program's id; TimeLeft whole
+    seconds, 65535 when endless; ProgramCycles the runner's completed cycles."""
+    link = Link(readings=at_rest, **command)
+    link.deliver([link.pc.encode(BenchReference(amplitude=1e3, frequency=20.0))], 0.0)
+    sent = {k: of(ProgramStatus, link.sample(k)) for k in range(300)}
+    assert [k for k, v in sent.items() if v] == [99, 199, 299]
+    runner = link.sup.runner
+    status = sent[299][0]
+    left = 65535 if endless else round(runner.time_left_s)
+    assert status == ProgramStatus(state="running", program_id=program_id, cycles=runner.cycles, time_left_s=left)
+    assert endless or 0 < status.time_left_s < 65535
+
+
+def test_program_status_idle_without_a_program():
+    link = Link(readings=at_rest, enable=False)
+    sent = [of(ProgramStatus, link.sample(k)) for k in range(100)]
+    assert sent[99] == [ProgramStatus(state="idle", program_id=0, cycles=0, time_left_s=0)]
+
+
+def test_amplitude_control_is_sent_with_its_program_only():
+    link = Link(readings=at_rest, reference_mode="scenario", scenario_id=11)
+    frames = [link.sample(k) for k in range(100)][-1]
+    amplitude = link.sup.amplitude
+    assert of(AmplitudeControl, frames) == [AmplitudeControl(mode="peak_valley", amplitude_gain=amplitude.g,
+                                                             mean_correction=amplitude.d, phase_lead=amplitude.phase)]
+    plain = Link(readings=at_rest)
+    assert of(AmplitudeControl, [plain.sample(k) for k in range(100)][-1]) == []
+
+
+KV_CONFIG = QUIET.with_changes(law="ff", kv_adaptation=KvAdaptation(enabled=True))
+
+
+def _moving(k: int):
+    """The 10 kN sine with the piston and the spool moving (consistent x_p, v_p): k_v adapts."""
+    w, t = 2 * math.pi * 2.0, k * DT
+    return reading(10e3 * math.sin(w * t), v_p=0.05 * math.cos(w * t), x_p=0.05 / w * math.sin(w * t),
+                   x_v=0.3 * math.cos(w * t))
+
+
+@pytest.mark.parametrize("law, sent", [("ff", True), ("pi", False)])
+def test_law_adaptation_every_100_samples_with_the_ff_law_and_kv_adaptation_only(law, sent):
+    """LawAdaptation: the ff law's k_v ratio (to the DBC's 1e-4) and whether it adapted in that
+    sample (only while the loop is closed)."""
+    link = Link(config=KV_CONFIG, law=law, readings=_moving)
+    frames, law_state = {}, {}
+    for k in range(200):
+        out = of(LawAdaptation, link.sample(k))
+        if out:
+            frames[k] = out
+            law_state[k] = (link.sup.controller.kv_ratio, bool(link.sup.controller.kv_updated))
+    if not sent:
+        assert frames == {}
+        return
+    assert list(frames) == [99, 199]
+    for k, (kv_ratio, updated) in law_state.items():
+        assert abs(frames[k][0].kv_ratio - kv_ratio) <= 0.5e-4 and frames[k][0].kv_adapting == updated
+    assert frames[99][0].kv_ratio < 0.95 and [f[0].kv_adapting for f in frames.values()] == [False, True]
+    assert link.fw.state == S.ACTIVE
+
+
+def test_loop_timing_deadline_misses_saturate_at_65535():
+    fw = FirmwareFrames(QUIET, log=io.StringIO())  # the loop open: late answers are counted only
+    for _ in range(65536):
+        fw.answered(2e-3, 0.0)
+    timing = of(LoopTiming, [codec().decode(m, check_counter=False) for m in fw.on_timer(0.0)])
+    assert [t.deadline_misses for t in timing] == [65535] and fw.state == S.INIT
+
+
+
+def test_the_constructor_hands_its_arguments_to_the_supervisor_and_keeps_its_codec():
+    log, c, programs = io.StringIO(), codec(), ProgramLibrary()
+    rails = dict(c.sensor_rails())
+    fw = FirmwareFrames(QUIET, mode="lockstep", fixed_point=True, codec=c, log=log, now=2.5, rails=rails,
+                        derived=bit_of_v_p(), programs=programs)
+    assert fw.codec is c and fw.sup.log is log and fw.sup.rails is rails and fw.sup.programs is programs
+    assert (fw.sup.fixed_point, fw.sup.derived, fw.sup.machine.entered_at) == (True, bit_of_v_p(), 2.5)
+    default = FirmwareFrames(QUIET, log=log)
+    assert (default.sup.fixed_point, default.sup.derived, default.sup.machine.entered_at) == (False, 0, 0.0)
+    assert default.sup.rails == BenchCodec().sensor_rails()
+    assert default.sup.programs.ids == default_library().ids
+
+
+def bit_of_v_p() -> int:
+    return 1 << 5  # InvalidSensors / Inputs.invalid: bit 5 is v_p (the DBC's comment)
+
+
+def test_loop_overrun_trips_at_the_time_of_the_late_answer():
+    n = SC.loop_health.late_in_a_row
+    link = running()
+    out = _answers(link, [True] * n)
+    assert safe(out) and link.sup.first_out == FaultCode.LOOP_OVERRUN
+    assert link.sup.machine.history[-1][0] == (20 + n - 1) * DT
+
+
+def test_law_adaptation_before_the_law_is_built_is_the_datasheet_k_v_not_adapting():
+    """The idle statuses of an ff firmware with kv_adaptation, before any law exists: ratio 1 (the
+    datasheet's k_v, no estimate yet), not adapting."""
+    fw = FirmwareFrames(KV_CONFIG, log=io.StringIO())
+    out = [codec().decode(m, check_counter=False) for m in fw.on_timer(0.0)]
+    assert of(LawAdaptation, out) == [LawAdaptation(kv_ratio=1.0, kv_adapting=False)]
+
+
+@pytest.mark.parametrize("lost", [7, 8])
+def test_lockstep_a_sample_up_to_8_ahead_is_in_the_window_not_a_far_frame(lost):
+    """MAX_AHEAD: frames up to 8 samples ahead of the expected one belong to the current window, so
+    they go on to their alive-counter check (which refuses a jump of that many lost frames): no
+    stale frame, no resync."""
+    link = running("lockstep")
+    for k in range(20, 20 + lost):
+        link.frames(k)
+    assert valve(link.sample(20 + lost)) == []
+    stats = link.fw.stats
+    assert (stats["stale_frames"], stats["resyncs"], stats["counter_errors"]) == (0, 0, 3)
+
+
+def test_conflicting_frames_count_once_each_and_refuse_their_samples():
+    link = running()
+    for k in (20, 21):
+        hydraulic, motion, force = link.frames(k)
+        assert valve(link.deliver([hydraulic, hydraulic, motion, force], k * DT)) == []
+    stats = link.fw.stats
+    assert (stats["conflicts"], stats["frame_errors"], stats["incomplete_samples"]) == (2, 2, 2)
+    assert valve(link.sample(22))[0].sample_index == 22
+
+
+def test_a_sample_left_incomplete_by_a_lost_frame_is_a_timeout_not_a_sequence_fault():
+    """Sample 20's SensorHydraulic lost, sample 21's first frame ends it (incomplete), then nothing:
+    what happened is a timeout."""
+    link = running()
+    hydraulic, motion, force = link.frames(20)
+    link.deliver([motion, force], 20 * DT)
+    link.deliver([link.frames(21)[0]], 21 * DT)
+    assert link.fw.stats["incomplete_samples"] == 1
+    out = link.decode(link.fw.on_timer(19 * DT + 3.1 * DT))
+    assert safe(out) and link.sup.first_out == FaultCode.SENSOR_TIMEOUT
+
+
+def test_a_reset_from_the_bench_pc_is_decided_at_the_time_of_its_frame():
+    link = running()
+    link.fw.on_timer(19 * DT + 3.1 * DT)
+    assert link.fw.state == S.FAULT_DISABLED
+    link.run(range(20, 30))  # the stream is back: the cause is gone
+    link.bench_pc(30 * DT, replace(link.command, enable=False, reset_fault=True))
+    assert link.fw.state == S.DISABLED and link.sup.machine.history[-1][0] == 30 * DT
