@@ -132,13 +132,11 @@ def group_codes(g: LimitDetectors, x: Inputs) -> list[int]:
     return codes
 
 
-@pytest.mark.parametrize("name", list(LIMITS))
-@pytest.mark.parametrize("side", ["lower", "upper"])
+@pytest.mark.parametrize("name, side", [(name, side) for name in LIMITS for side in ("lower", "upper")
+                                        if getattr(getattr(SC, name), side) is not None])  # p_s, tracking: upper only
 def test_a_limit_at_its_bound_is_inside_and_beyond_it_trips_after_its_persistence(name, side):
     limit: Limit = getattr(SC, name)
     bound = getattr(limit, side)
-    if bound is None:
-        pytest.skip(f"{name} has no {side} limit")
     field, _, lower_code, upper_code = LIMITS[name]
     code = lower_code if side == "lower" else upper_code
     beyond = math.nextafter(bound, -math.inf if side == "lower" else math.inf)
