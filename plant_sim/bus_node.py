@@ -153,8 +153,8 @@ class BenchIO:
             return self.receive_power(msg)
         values = self._decode_valve(msg)  # the codec's hot path; None: decode names the failed check
         try:
-            if values is None:
-                self.codec.decode(msg)  # raises the FrameError the hot path found
+            if values is None:  # the hot path refused it: the full decode raises, naming the check
+                self.codec.decode(msg)  # (were it to accept, it took the counter: check_counter refuses the repeat)
             if not self.codec.counter_is_next(msg.arbitration_id, msg.data[1] & 0x0F):
                 self.codec.check_counter(msg)
         except FrameError as exc:

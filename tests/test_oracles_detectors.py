@@ -18,7 +18,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dbc.vocabulary import FIRST_DETECTOR, FaultCode, PowerLevel, TripAction
+from dbc.vocabulary import FaultCode, PowerLevel, TripAction
 from firmware_py.controller_config import load_controller_config
 from firmware_py.detectors import (
     CellPlausibility,
@@ -40,25 +40,15 @@ from firmware_py.detectors import (
 )
 from firmware_py.force_loop import SensorSample
 from firmware_py.safety_config import Limit
+from test_supervisor import SENSOR_BIT, bit, friction
+from test_supervisor import sensor_mask as invalid  # Inputs.invalid of these readings
 
 BAR = 1e5
 CONFIG = load_controller_config()
 SC = CONFIG.safety
 DT = CONFIG.dt
-READING_BIT = {"p_a": 0, "p_b": 1, "p_s": 2, "p_t": 3, "x_p": 4, "v_p": 5, "x_v": 6, "f_cell": 7}  # the DBC's
+READING_BIT = SENSOR_BIT  # the DBC's bits of InvalidSensors
 F = FaultCode
-
-
-def bit(code: FaultCode) -> int:
-    """SupervisorStatus.ActiveDetectors: bit i is FaultCode 32 + i (the DBC's comment)."""
-    return 1 << (code - FIRST_DETECTOR)
-
-
-def invalid(*names: str) -> int:
-    out = 0
-    for name in names:
-        out |= 1 << READING_BIT[name]
-    return out
 
 
 def sample(**values) -> SensorSample:
@@ -442,12 +432,6 @@ def test_valve_saturation_trips_after_its_time_saturated_with_the_loop_closed(se
 
 
 # -- load-cell plausibility (eq 4.18) -----------------------------------------------------------
-
-def friction(v: float, c=CONFIG) -> float:
-    """Eq 4.14 with the controller file's datasheet values [N]."""
-    stribeck = c.f_c + (c.f_s - c.f_c) * math.exp(-abs(v) / c.c_s)
-    return math.tanh(v / c.gamma) * stribeck + c.b_v * v
-
 
 @pytest.mark.parametrize("v", [0.0, 1e-4, -3e-3, 0.02, -0.15])
 def test_cell_residual_at_constant_velocity_is_what_eq_4_18_leaves_over(v):

@@ -42,6 +42,11 @@ NEEDED_COMP1 = ("p_a", "p_b", "p_s", "p_t", "x_p", "v_p", "x_v")
 SENSOR_BIT = {"p_a": 0, "p_b": 1, "p_s": 2, "p_t": 3, "x_p": 4, "v_p": 5, "x_v": 6, "f_cell": 7}  # the DBC's
 
 
+def sensor_mask(*names: str) -> int:
+    """SupervisorStatus.InvalidSensors (and Inputs.invalid): bit SENSOR_BIT[name] per reading."""
+    return sum(1 << SENSOR_BIT[n] for n in names)
+
+
 def bit(code: FaultCode) -> int:
     """SupervisorStatus.ActiveDetectors: bit i is FaultCode 32 + i (the DBC's comment)."""
     return 1 << (code - FIRST_DETECTOR)
@@ -1163,16 +1168,12 @@ def test_a_saturated_position_hold_trips_valve_saturation_after_its_time():
 
 
 def test_the_open_loop_command_is_zero_disabled_with_a_zero_setpoint_and_the_spool_model_closed():
-    derived = Supervisor(QUIET, RAILS, derived=det_mask("x_v"))
+    derived = Supervisor(QUIET, RAILS, derived=sensor_mask("x_v"))
     for k in range(3):
         c = derived.on_sample(reading(x_v=0.3), k * DT)
         assert (c.u_v, c.enable, c.output, c.f_ref) == (0.0, False, None, 0.0)
         assert derived.predicted_spool() == 0.0
         assert derived.soft_limit_active is False
-
-
-def det_mask(*names: str) -> int:
-    return sum(1 << SENSOR_BIT[n] for n in names)
 
 
 def test_a_fresh_supervisor_is_in_init_with_power_off_and_nothing_latched_or_requested():
@@ -1314,7 +1315,7 @@ def test_without_a_spool_monitor_the_spool_is_not_followed_and_without_v_p_motio
     measured.on_sample(reading(x_v=0.3), 0.0)
     assert 0.2 < measured.predicted_spool() < 0.3  # seeded at x_v, then one period of the closed valve
     assert measured.spool in measured.detectors
-    derived = Supervisor(QUIET, RAILS, derived=det_mask("x_v", "v_p"))
+    derived = Supervisor(QUIET, RAILS, derived=sensor_mask("x_v", "v_p"))
     derived.on_sample(reading(x_v=0.3), 0.0)
     assert derived.predicted_spool() == 0.0
     assert derived.spool not in derived.detectors and derived.motion not in derived.detectors
