@@ -642,13 +642,9 @@ def _unit(signal) -> str:
 
 
 def _field_values(frame: _Frame, signals: dict) -> dict:
-    """Decoded {signal: DBC value} -> {field: SI value}; SignalRangeError if out of the DBC."""
-    out = {f.name: f.decode(signals[f.signal.name]) for f in frame.fields}
-    counter = signals[e2e.COUNTER_SIGNAL]
-    if counter >= e2e.COUNTER_MODULO:
-        raise SignalRangeError(frame.name, f"{e2e.COUNTER_SIGNAL} = {counter} is not a profile-1 "
-                                           f"counter (0..{e2e.COUNTER_MODULO - 1})")
-    return out
+    """Decoded {signal: DBC value} -> {field: SI value}; SignalRangeError if out of the DBC. (The
+    alive counter's one value beyond profile 1's 0..14, 15, is refused before: by the E2E check.)"""
+    return {f.name: f.decode(signals[f.signal.name]) for f in frame.fields}
 
 
 def _transducer_sample(sample) -> TransducerSample:

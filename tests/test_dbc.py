@@ -378,3 +378,548 @@ def test_cantools_decode_cli_reads_a_candump_line_of_our_frame():
                           str(DBC_PATH)], input=line, capture_output=True, text=True, timeout=60,
                          check=True).stdout
     assert "SensorForce(" in out and "CellForce: 30.0 kN" in out and "SampleIndex: 5" in out
+
+
+# -- the codec built from a DBC, pinned by hand (issue 13: mutation testing of dbc/codec.py) -----
+# BenchCodec() shares the frames the process built once (at import, for these test modules): the
+# tests of what is built from the DBC (the field encoders and decoders, the layout checks) build
+# their codec from a database, inside the test. The frames are the DBC's, restated here: ids,
+# data IDs (BA_ "E2EDataID"), start bits and scaling.
+from decimal import Decimal  # noqa: E402
+from fractions import Fraction  # noqa: E402
+
+import can  # noqa: E402
+import cantools  # noqa: E402
+import numpy as np  # noqa: E402
+from test_oracles_e2e import profile_1_crc  # noqa: E402
+
+from dbc import codec as codec_module  # noqa: E402
+from dbc.errors import (E2ECounterError, E2ECrcError, FrameLengthError, SignalRangeError,  # noqa: E402
+                        UnexpectedFrameError, UnknownFrameError)
+
+DB = load_database()  # parsed once; each codec below compiles its frames from it in its test
+DBC_TEXT = DBC_PATH.read_text()
+#          frame type: (CAN id, data ID, DLC)
+FRAMES = {ValveCommand: (0x100, 0xFB01, 6), SensorHydraulic: (0x110, 0xFB10, 8),
+          SensorMotion: (0x111, 0xFB11, 8), SensorForce: (0x112, 0xFB12, 8),
+          HydraulicCommand: (0x180, 0xFB18, 4), ControllerStatus: (0x200, 0xFB20, 8),
+          SupervisorStatus: (0x201, 0xFB21, 8), LoopTiming: (0x202, 0xFB22, 8),
+          ProgramStatus: (0x203, 0xFB23, 8), LawAdaptation: (0x204, 0xFB24, 8),
+          AmplitudeControl: (0x205, 0xFB25, 8), BenchCommand: (0x300, 0xFB30, 8),
+          BenchReference: (0x301, 0xFB31, 8)}
+GOLDEN_VALVE = bytes.fromhex("541070110020")  # test_golden_valve_command's frame (counter 0)
+STATUS = ControllerStatus(state="active", law="pi", switch="spool", feedback="cell", saturated=False,
+                          branch=0, fault_code=0, error=0.0, f_ref=0.0)
+
+
+def _fresh(**kwargs) -> BenchCodec:
+    return BenchCodec(database=DB, **kwargs)
+
+
+def _db(text: str):
+    return cantools.database.load_string(text, database_format="dbc", strict=True)
+
+
+def _sealed_frame(frame_type, raws: dict, *, counter: int = 0) -> can.Message:
+    """A frame of ``frame_type`` with the raw values {start bit: (length, raw)} (little endian, two's
+    complement), the alive counter and a valid profile-1 CRC: packed here bit by bit, not by the codec."""
+    cid, data_id, dlc = FRAMES[frame_type]
+    word = counter << 8
+    for start, (length, raw) in raws.items():
+        word |= (raw % (1 << length)) << start
+    data = bytearray(word.to_bytes(dlc, "little"))
+    data[0] = profile_1_crc(data_id, bytes(data))
+    return can.Message(arbitration_id=cid, is_extended_id=False, data=data)
+
+
+def _counter(msg: can.Message) -> int:
+    return msg.data[1] & 0x0F
+
+
+# a valid value of each frame type the refusals below are of
+_VALID = {type(v): v for v in (ValveCommand(u_v=0.0), LawAdaptation(), STATUS, HydraulicCommand(level="low"),
+                               LoopTiming(median_us=1, p99_us=2, max_us=3, deadline_misses=4),
+                               SensorForce(sample_index=0, f_cell=0.0, p_t=0.0),
+                               SensorHydraulic(sample_index_low=0, p_a=0.0, p_b=0.0, p_s=0.0),
+                               SensorMotion(sample_index_low=0, x_p=0.0, v_p=0.0, x_v=0.0))}
+
+
+REFUSALS = [  # (value, what EncodeError says after "cannot encode ")
+    (ValveCommand(u_v=1.5), "ValveCommand.ValveVoltage: u_v = 1.5 (15.0 V) is outside the DBC range [-10, 10] V"),
+    (ValveCommand(u_v=-1.5), "ValveCommand.ValveVoltage: u_v = -1.5 (-15.0 V) is outside the DBC range [-10, 10] V"),
+    (ValveCommand(u_v=math.nan), "ValveCommand.ValveVoltage: u_v = nan is not a finite number"),
+    (ValveCommand(u_v=-math.inf), "ValveCommand.ValveVoltage: u_v = -inf is not a finite number"),
+    (ValveCommand(u_v="0.5"), "ValveCommand.ValveVoltage: u_v = '0.5' is not a finite number"),
+    (ValveCommand(u_v=True), "ValveCommand.ValveVoltage: u_v = True is not a finite number"),
+    (ValveCommand(u_v=Decimal("0.5")), "ValveCommand.ValveVoltage: u_v = Decimal('0.5') is not a finite number"),
+    (ValveCommand(u_v=0.0, enable=2), "ValveCommand.ValveEnable: enable = 2 is not a bool"),
+    (ValveCommand(u_v=0.0, enable=1.0), "ValveCommand.ValveEnable: enable = 1.0 is not a bool"),
+    (ValveCommand(u_v=0.0, enable="1"), "ValveCommand.ValveEnable: enable = '1' is not a bool"),
+    (ValveCommand(u_v=0.0, sample_index=1.0), "ValveCommand.SampleIndexEcho: sample_index = 1.0 is not an integer"),
+    (ValveCommand(u_v=0.0, sample_index="3"), "ValveCommand.SampleIndexEcho: sample_index = '3' is not an integer"),
+    (LawAdaptation(kv_ratio=7.0), "LawAdaptation.KvRatio: kv_ratio = 7.0 (7.0) is outside the DBC range [0, 6.5535]"),
+    (LoopTiming(median_us=5000, p99_us=0, max_us=0, deadline_misses=0),
+     "LoopTiming.ProcessingMedian: median_us = 5000 is outside the DBC range [0, 4095] us"),
+    (LoopTiming(median_us=-1, p99_us=0, max_us=0, deadline_misses=0),
+     "LoopTiming.ProcessingMedian: median_us = -1 is outside the DBC range [0, 4095] us"),
+    (dataclasses.replace(STATUS, branch=2),
+     "ControllerStatus.CompensatorBranch: branch = 2 is outside the DBC range [-1, 1]"),
+    (dataclasses.replace(STATUS, branch=-2),
+     "ControllerStatus.CompensatorBranch: branch = -2 is outside the DBC range [-1, 1]"),
+    (dataclasses.replace(STATUS, fault_code=256),
+     "ControllerStatus.FaultCode: fault_code = 256 is outside the DBC range [0, 255]"),
+    (HydraulicCommand(level="max"), "HydraulicCommand.PowerLevel: level = 'max' is not one of ['off', 'low', 'high']"),
+    (HydraulicCommand(level=1), "HydraulicCommand.PowerLevel: level = 1 is not one of ['off', 'low', 'high']"),
+    (HydraulicCommand(level=["off"]),
+     "HydraulicCommand.PowerLevel: level = ['off'] is not one of ['off', 'low', 'high']"),
+    (SensorForce(sample_index=0, f_cell=2e5, p_t=0.0),
+     "SensorForce.CellForce: f_cell = 200000.0 (200.0 kN) is outside the DBC range [-150, 150] kN"),
+    (SensorHydraulic(sample_index_low=0, p_a=-6e5, p_b=0.0, p_s=0.0),
+     "SensorHydraulic.PressureA: p_a = -600000.0 (-6.0 bar) is outside the DBC range [-5, 400] bar"),
+    (SensorMotion(sample_index_low=0, x_p=0.4, v_p=0.0, x_v=0.0),
+     "SensorMotion.PistonPosition: x_p = 0.4 (400.0 mm) is outside the DBC range [-360, 360] mm"),
+]
+
+
+def test_a_refused_value_is_named_with_its_frame_signal_value_and_the_dbc_range():
+    codec = _fresh()
+    for value, text in REFUSALS:
+        with pytest.raises(EncodeError) as err:
+            codec.encode(value)
+        frame, _, signal = text.partition(":")[0].partition(".")
+        assert str(err.value) == "cannot encode " + text
+        assert (err.value.frame, err.value.signal) == (frame, signal)
+        with pytest.raises(EncodeError) as again:
+            codec.quantise(value)
+        assert str(again.value) == str(err.value)
+    for value in _VALID.values():  # the refusals consumed no counter
+        assert _counter(codec.encode(value)) == 0, value
+
+
+def test_strict_encoding_takes_any_real_number_exact_bools_and_indices_modulo_their_width():
+    codec = _fresh()
+    golden = ValveCommand(u_v=0.25, enable=True, sample_index=70_000)
+    for u_v in (Fraction(1, 4), np.float64(0.25), np.float32(0.25)):  # not a float, but a real number
+        assert codec.quantise(dataclasses.replace(golden, u_v=u_v)) == codec.quantise(golden)
+    assert bytes(BenchCodec().encode(dataclasses.replace(golden, u_v=Fraction(1, 4))).data) == GOLDEN_VALVE
+    assert codec.quantise(ValveCommand(u_v=1)).u_v == 1.0 and codec.quantise(ValveCommand(u_v=-1)).u_v == -1.0
+    for enable in (True, 1, False, 0):
+        assert codec.quantise(ValveCommand(u_v=0.0, enable=enable)).enable is bool(enable)
+    # sample indices modulo 2**16 (SampleIndexEcho, SampleIndex) and 2**8 (SampleIndexLow)
+    assert [codec.quantise(ValveCommand(u_v=0.0, sample_index=k)).sample_index
+            for k in (0, 65_535, 65_536, 70_000, -1, np.int64(70_000))] == [0, 65_535, 0, 4_464, 65_535, 4_464]
+    assert [codec.quantise(SensorHydraulic(sample_index_low=k, p_a=0.0, p_b=0.0, p_s=0.0)).sample_index_low
+            for k in (255, 256, 300, -1)] == [255, 0, 44, 255]
+    assert codec.quantise(SensorForce(sample_index=70_000, f_cell=0.0, p_t=0.0)).sample_index == 4_464
+    # integer counts at both ends of their DBC range
+    for branch, fault_code in ((-1, 0), (1, 255), (0, 1)):
+        got = codec.quantise(dataclasses.replace(STATUS, branch=branch, fault_code=fault_code))
+        assert (got.branch, got.fault_code) == (branch, fault_code)
+        assert type(got.branch) is int and type(got.fault_code) is int
+    assert codec.quantise(LoopTiming(median_us=4095, p99_us=0, max_us=4095, deadline_misses=65535)) == LoopTiming(
+        median_us=4095, p99_us=0, max_us=4095, deadline_misses=65535)
+    assert codec.quantise(HydraulicCommand(level="high")).level == "high"
+
+
+def test_the_range_check_is_cantools_own_the_dbc_range_widened_by_a_millionth_of_a_step():
+    """ValveVoltage: [-10, 10] V in steps of 10 / 32767 V. The bound +-(10 + 1e-6 step) V itself is
+    accepted (and encodes to the full-scale code), the next float beyond it refused."""
+    codec = _fresh()
+    step = 0.0003051850947599719  # V, the DBC's scale
+    for sign in (1, -1):
+        bound = sign * (10 + step * 1e-6)
+        u_v = bound / 10
+        assert u_v * 10 == bound  # the value that converts to the bound exactly
+        assert codec.quantise(ValveCommand(u_v=u_v)).u_v == sign * 1.0
+        beyond = math.nextafter(u_v, sign * math.inf)
+        with pytest.raises(EncodeError, match="outside the DBC range"):
+            codec.quantise(ValveCommand(u_v=beyond))
+    # half a step beyond the range is refused, though it would round to the full-scale code
+    with pytest.raises(EncodeError, match=r"u_v = 1\.0000152"):
+        codec.quantise(ValveCommand(u_v=1 + step / 2 / 10))
+
+
+def test_encoded_messages_are_classic_standard_data_frames_of_the_dbc_length():
+    codec = _fresh()
+    values = [*_VALID.values(), BenchCommand(enable=True, law="ff"), BenchReference(amplitude=1e3, frequency=1.0),
+              ProgramStatus(state="idle"), SupervisorStatus(hydraulic_state="off"),
+              AmplitudeControl(mode="peak_valley")]
+    messages = [codec.encode(v) for v in values]
+    messages += [codec.encode_values(type(v), codec.field_values(v)) for v in values]
+    messages += [codec.values_encoder(type(v))(codec.field_values(v)) for v in values]
+    messages += list(codec.encode_sensors(_GOOD_SAMPLE))
+    messages += list(codec.encode_sensor_readings(3, _GOOD_SAMPLE))
+    for msg in messages:
+        cid, data_id, dlc = FRAMES[type(codec.decode(msg, check_counter=False))]
+        assert (msg.arbitration_id, msg.dlc, len(msg.data), type(msg.data)) == (cid, dlc, dlc, bytearray)
+        assert (msg.timestamp, msg.channel, msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame,
+                msg.is_fd) == (0.0, None, False, False, False, False)
+        assert msg.data[0] == profile_1_crc(data_id, bytes(msg.data))
+
+
+def test_every_way_of_encoding_a_frame_advances_its_one_counter():
+    codec = _fresh()
+    values = (0.25, True, 70_000)
+    odd = (Fraction(1, 4), True, 70_000)  # not the fast path's plain case: the full encoding packs it
+    fast = codec.values_encoder(ValveCommand)
+    messages = [codec.encode_values(ValveCommand, values), codec.encode_values(ValveCommand, odd),
+                fast(values), fast(odd), codec.encode(ValveCommand(u_v=0.25, enable=True, sample_index=70_000)),
+                codec.encode_valve_command(ValveCommand(u_v=0.25, enable=True, sample_index=70_000))]
+    assert bytes(messages[0].data) == GOLDEN_VALVE
+    assert [_counter(m) for m in messages] == [0, 1, 2, 3, 4, 5]
+    receiver = BenchCodec(max_lost_frames=0)
+    assert {receiver.decode_valve_command(m) for m in messages} == {ValveCommand(u_v=8192 / 32767, sample_index=4_464)}
+    assert bytes(BenchCodec().values_encoder(ValveCommand)(odd).data) == GOLDEN_VALVE
+    assert bytes(BenchCodec().encode_values(ValveCommand, odd).data) == GOLDEN_VALVE
+    for refused in ((1.5, True, 0), (Fraction(3, 2), True, 0), (0.0, 2, 0)):
+        with pytest.raises(EncodeError, match="ValveCommand"):
+            codec.encode_values(ValveCommand, refused)
+        with pytest.raises(EncodeError, match="ValveCommand"):
+            fast(refused)
+    assert _counter(codec.encode(ValveCommand(u_v=0.0))) == 6  # the refusals consumed none
+    # the typed encoders are encode()
+    for encode, value in ((codec.encode_controller_status, STATUS),
+                          (codec.encode_bench_command, BenchCommand(enable=True, law="pi")),
+                          (codec.encode_bench_reference, BenchReference(amplitude=1e3, frequency=2.0))):
+        msg = encode(value)
+        assert _counter(msg) == 0 and codec.decode(msg) == codec.quantise(value)
+
+
+def test_field_values_are_in_the_dataclass_order():
+    codec = _fresh()
+    command = BenchCommand(enable=True, law="comp2", switch="valve", feedback="cell", reference_mode="sine",
+                           reset_fault=True, hold=False, hydraulic_request="high", scenario_id=7, cycles=12.5,
+                           ramp_time=2.0, stop_program=True, program_parameters=False)
+    assert codec.field_values(command) == (True, "comp2", "valve", "cell", "sine", True, False, "high", 7, 12.5,
+                                           2.0, True, False)
+    msg = codec.encode_values(BenchCommand, codec.field_values(command))
+    assert codec.decode(msg) == command
+    assert codec.values_decoder(BenchCommand)(msg) == codec.field_values(command)
+    assert codec.values_decoder(SensorForce)(codec.encode_sensors(_GOOD_SAMPLE)[2]) == (1, 0.0, 1e5)
+    with pytest.raises(TypeError, match="^not a bench frame value: int$"):
+        codec.field_values(3)
+    with pytest.raises(TypeError, match="^not a bench frame value: TransducerSample$"):
+        codec.encode(_GOOD_SAMPLE)
+    with pytest.raises(TypeError, match="^not a bench frame value: NoneType$"):
+        codec.quantise(None)
+
+
+def test_a_sensor_sample_is_sent_as_three_frames_of_its_index():
+    codec, reference = _fresh(), BenchCodec()
+    readings = _PlantLike(t=0.0, p_a=100e5, p_b=80.123456e5, p_s=250e5, p_t=1e5, x_p=-0.075, v_p=0.1234567,
+                          x_v=0.5, f_cell=30_000.12)
+    golden = ["fd5040900214629f", "1550a0153f4d803e", "5900a60e05005802"]  # test_golden_sensor_frames
+    assert [bytes(m.data).hex() for m in codec.encode_sensor_readings(5, readings)] == golden
+    # a reading of an unusual type takes the full encoding: the same frames
+    odd = dataclasses.replace(readings, x_v=Fraction(1, 2))
+    assert [bytes(m.data).hex() for m in reference.encode_sensor_readings(5, odd)] == golden
+    sample = TransducerSample(sample_index=9, **{n: getattr(odd, n) for n in codec_module.SENSOR_FIELDS})
+    assert [bytes(m.data).hex() for m in BenchCodec().encode_sensor_readings(5, sample)] == golden  # k, not 9
+    five = dataclasses.replace(sample, sample_index=5)
+    assert [bytes(m.data).hex() for m in BenchCodec().encode_sensors(five)] == golden
+    # both counters advanced once per frame
+    assert [_counter(m) for m in codec.encode_sensor_readings(6, readings)] == [1, 1, 1]
+    assert [_counter(m) for m in reference.encode_sensor_readings(6, odd)] == [1, 1, 1]
+    assert [m.arbitration_id for m in reference.encode_sensors(sample)] == [0x110, 0x111, 0x112]
+
+
+@pytest.mark.parametrize("odd", [False, True])
+def test_sensor_readings_beyond_the_range_are_refused_or_clipped_and_all_three_frames_are_checked_first(odd):
+    codec = _fresh()
+    high = _PlantLike(t=0.0, p_a=450e5, p_b=-7e5, p_s=250e5, p_t=1e5, x_p=0.0, v_p=0.0,
+                      x_v=Fraction(1, 2) if odd else 0.5, f_cell=-200e3)
+    with pytest.raises(EncodeError, match=r"^cannot encode SensorHydraulic\.PressureA: "):
+        codec.encode_sensor_readings(1, high)
+    with pytest.raises(EncodeError, match=r"^cannot encode SensorForce\.CellForce: "):
+        codec.encode_sensor_readings(1, dataclasses.replace(high, p_a=1e5, p_b=1e5))  # the last frame refused
+    clipped = codec.encode_sensor_readings(1, high, saturate=True)
+    assert [_counter(m) for m in clipped] == [0, 0, 0]  # the refusals advanced no counter
+    clip = TransducerSample(sample_index=1, p_a=400e5, p_b=-5e5, p_s=250e5, p_t=1e5, x_p=0.0, v_p=0.0, x_v=0.5,
+                            f_cell=-150e3)
+    assert [bytes(m.data) for m in clipped] == [bytes(m.data) for m in BenchCodec().encode_sensors(clip)]
+    assert [bytes(m.data) for m in BenchCodec().encode_sensors(
+        TransducerSample(sample_index=1, **{n: getattr(high, n) for n in codec_module.SENSOR_FIELDS}),
+        saturate=True)] == [bytes(m.data) for m in clipped]
+    within = dataclasses.replace(high, p_a=399e5, p_b=-4e5, f_cell=149e3)  # clipping leaves these alone
+    assert ([bytes(m.data) for m in BenchCodec().encode_sensor_readings(1, within, saturate=True)]
+            == [bytes(m.data) for m in BenchCodec().encode_sensor_readings(1, within)])
+    with pytest.raises(EncodeError, match=r"PressureA: p_a = nan is not a finite number"):
+        codec.encode_sensor_readings(1, dataclasses.replace(within, p_a=math.nan), saturate=True)  # NaN stays NaN
+
+
+def test_quantised_sensors_keep_the_sample_type_and_refuse_what_the_bus_refuses():
+    codec = _fresh()
+    plant = _PlantLike(t=1.5, p_a=100.004e5, p_b=450e5, p_s=250.04e5, p_t=1e5, x_p=-0.07501, v_p=0.12344,
+                       x_v=0.50024, f_cell=30_000.2)
+    with pytest.raises(EncodeError, match="PressureB"):
+        codec.quantise_sensors(plant)  # not saturated unless asked
+    got = codec.quantise_sensors(plant, saturate=True)
+    assert got == _PlantLike(t=1.5, p_a=100e5, p_b=400e5, p_s=250e5, p_t=1e5, x_p=-0.075, v_p=1234 * 0.1 / 1000,
+                             x_v=0.5, f_cell=30_000.0)  # v_p: 1234 steps of 0.1 mm/s
+    assert codec.saturate_sensors(plant) == dataclasses.replace(plant, p_b=400e5)
+    nan = codec.saturate_sensors(dataclasses.replace(plant, x_p=math.nan, v_p=-9.0))
+    assert math.isnan(nan.x_p) and nan.v_p == -3.0 and nan.p_b == 400e5 and nan.p_a == plant.p_a
+
+    @dataclasses.dataclass(frozen=True)
+    class Indexed(_PlantLike):
+        sample_index: object = 0
+
+    with pytest.raises(EncodeError, match="SampleIndex"):  # an index the sensor frames cannot carry
+        codec.quantise_sensors(Indexed(**dataclasses.asdict(got), sample_index=1.5))
+    assert codec.quantise_sensors(Indexed(**dataclasses.asdict(got), sample_index=3)) == Indexed(
+        **dataclasses.asdict(got), sample_index=3)
+
+
+def test_sensor_ranges_and_rails_are_the_dbc_ranges_in_si():
+    codec = _fresh()
+    # DBC [min|max] and step, in SI: the rails are half a step inside
+    bar, mm = 1e5, 1e-3
+    table = {"p_a": (-5, 400, 0.01, bar), "p_b": (-5, 400, 0.01, bar), "p_s": (-5, 400, 0.1, bar),
+             "p_t": (-5, 400, 0.01, bar), "x_p": (-360, 360, 0.02, mm), "v_p": (-3000, 3000, 0.1, mm),
+             "x_v": (-102, 102, 0.05, 0.01), "f_cell": (-150, 150, 0.0005, 1e3)}
+    rails = codec.sensor_rails()
+    assert sorted(rails) == sorted(table)
+    for name, (lo, hi, step, si_per) in table.items():
+        assert codec.sensor_range(name) == pytest.approx((lo * si_per, hi * si_per), rel=1e-15), name
+        assert rails[name] == pytest.approx(((lo + step / 2) * si_per, (hi - step / 2) * si_per), rel=1e-12), name
+    assert codec.sensor_range("p_s") == (-5e5, 400e5)
+
+
+def test_identifiers_names_cycle_times_and_data_ids_are_the_dbc_ones():
+    codec = _fresh()
+    assert codec.frame_ids() == {cid for cid, _, _ in FRAMES.values()}
+    for frame_type, (cid, data_id, _) in FRAMES.items():
+        assert (codec.frame_id(frame_type), codec.data_id(frame_type), codec.frame_name(cid)) == (
+            cid, data_id, frame_type.__name__)
+    assert (codec.frame_name(0x7FF), codec.frame_name(0x5)) == ("0x7FF", "0x005")
+    assert [codec.cycle_time_s(t) for t in (ValveCommand, ControllerStatus, BenchCommand)] == [0.001, 0.01, 0.1]
+
+
+def test_frames_of_another_kind_are_refused_by_name():
+    codec = BenchCodec()
+    genuine = codec.encode(ValveCommand(u_v=0.25))
+    data = bytes(genuine.data)
+    for kind, msg in (("error", can.Message(arbitration_id=0x100, is_extended_id=False, is_error_frame=True,
+                                            data=data)),
+                      ("remote", can.Message(arbitration_id=0x100, is_extended_id=False, is_remote_frame=True, dlc=6)),
+                      ("extended-id", can.Message(arbitration_id=0x100, is_extended_id=True, data=data)),
+                      ("CAN FD", can.Message(arbitration_id=0x100, is_extended_id=False, is_fd=True, data=data))):
+        for decode in (codec.decode, codec.decode_valve_command):
+            with pytest.raises(UnknownFrameError) as err:
+                decode(msg)
+            assert str(err.value) == (f"frame 0x100: identifier check failed: a {kind} frame; the bench uses "
+                                      f"classic standard data frames")
+            assert err.value.frame == "0x100"
+    for cid in (0x7FF, 0x5):
+        stray = can.Message(arbitration_id=cid, is_extended_id=False, data=data)
+        for call in (codec.decode, codec.check_counter):
+            with pytest.raises(UnknownFrameError) as err:
+                call(stray)
+            assert str(err.value) == f"frame 0x{cid:03X}: identifier check failed: identifier not in the DBC"
+    assert codec.decode(genuine) == ValveCommand(u_v=8192 / 32767)  # none of them touched the counter state
+
+
+def test_length_and_crc_failures_say_what_was_received():
+    codec = _fresh()
+    data = bytes(codec.encode(ValveCommand(u_v=0.25)).data)
+    with pytest.raises(FrameLengthError) as err:
+        codec.decode(can.Message(arbitration_id=0x100, is_extended_id=False, data=data[:5]))
+    assert str(err.value) == "frame ValveCommand: length check failed: 5 data bytes, the DBC defines 6"
+    assert (err.value.frame, err.value.expected, err.value.received) == ("ValveCommand", 6, 5)
+    bad = bytes([data[0] ^ 0x01]) + data[1:]
+    with pytest.raises(E2ECrcError) as err:
+        codec.decode(can.Message(arbitration_id=0x100, is_extended_id=False, data=bad))
+    assert str(err.value) == (f"frame ValveCommand: E2E CRC check failed: CRC 0x{bad[0]:02X} is not that of the "
+                              f"payload under data ID 0xFB01 (corrupted, or masquerade)")
+    assert err.value.frame == "ValveCommand"
+
+
+def test_decoded_values_outside_the_dbc_range_or_value_table_are_refused():
+    codec = _fresh()
+    # PressureA 20|16 (0.01, -5) [-5|400] bar: raw 0 is -5 bar, 40500 is 400 bar, 40501 a step beyond
+    ends = codec.decode(_sealed_frame(SensorHydraulic, {20: (16, 0), 36: (16, 40_500), 52: (12, 4_050)}))
+    assert (ends.p_a, ends.p_b, ends.p_s) == (-5e5, 400e5, 400e5) and type(ends.p_a) is float
+    cases = [
+        (SensorHydraulic, {20: (16, 40_501)}, f"PressureA = {40_501 * 0.01 - 5} is outside the DBC range [-5, 400]"),
+        (SensorHydraulic, {36: (16, 65_535)}, f"PressureB = {65_535 * 0.01 - 5} is outside the DBC range [-5, 400]"),
+        (SensorMotion, {20: (16, -18_001)}, f"PistonPosition = {-18_001 * 0.02} is outside the DBC range [-360, 360]"),
+        (SensorMotion, {36: (16, 30_001)}, f"PistonVelocity = {30_001 * 0.1} is outside the DBC range [-3000, 3000]"),
+        (ControllerStatus, {22: (2, -2)}, "CompensatorBranch = -2 is outside the DBC range [-1, 1]"),
+        (ControllerStatus, {12: (4, 9)}, "ControllerState = 9 is not in its value table"),
+        (HydraulicCommand, {12: (2, 3)}, "PowerLevel = 3 is not in its value table"),
+        (SupervisorStatus, {14: (4, 9)}, "RefusalReason = 9 is not in its value table"),
+        (ValveCommand, {32: (16, -32_768)}, f"ValveVoltage = {-32_768 * 0.0003051850947599719} is outside the DBC "
+                                            f"range [-10, 10]"),
+    ]
+    for frame_type, raws, problem in cases:
+        with pytest.raises(SignalRangeError) as err:
+            codec.decode(_sealed_frame(frame_type, raws))
+        assert str(err.value) == f"frame {frame_type.__name__}: signal range check failed: {problem}"
+        assert err.value.frame == frame_type.__name__
+        assert codec.values_decoder(frame_type)(_sealed_frame(frame_type, raws)) is None
+    # the alive counter: 0..14; 15 is not a profile-1 counter, and autosar-e2e's check refuses it
+    # with its CRC correct (so the codec's own counter-range check after it is never reached)
+    assert codec.decode(_sealed_frame(HydraulicCommand, {}, counter=14)) == HydraulicCommand(level="off")
+    with pytest.raises(E2ECrcError, match="HydraulicCommand"):
+        codec.decode(_sealed_frame(HydraulicCommand, {}, counter=15))
+    status = codec.decode(_sealed_frame(ControllerStatus, {12: (4, 4), 22: (2, -1), 24: (8, 9), 32: (16, -150)}))
+    assert (status.state, status.branch, status.fault_code, status.error) == ("active", -1, 9, -1500.0)
+    assert type(status.branch) is int and type(status.fault_code) is int and type(status.error) is float
+    assert codec.lost_frames() == {}
+
+
+def test_a_dbc_range_between_two_steps_decodes_what_the_sender_rounded_to():
+    """PressureA's range moved off its 0.01 bar grid, to [-4.996, 400.006] bar: the sender rounds
+    400.006 bar to 400.01 (a step beyond the maximum) and -4.996 to -5.0, and the receiver, which
+    accepts half a step beyond the range, takes both."""
+    db = _db(DBC_TEXT.replace('SG_ PressureA : 20|16@1+ (0.01,-5) [-5|400]', 'SG_ PressureA : 20|16@1+ (0.01,-5) '
+                                                                           '[-4.996|400.006]'))
+    codec = BenchCodec(database=db)
+    for p_a, received in ((400.006e5, 400.01e5), (-4.996e5, -5e5)):
+        msg = codec.encode(SensorHydraulic(sample_index_low=0, p_a=p_a, p_b=0.0, p_s=0.0))
+        assert codec.decode(msg, check_counter=False).p_a == pytest.approx(received, abs=1e-6)
+    with pytest.raises(SignalRangeError, match="PressureA"):
+        codec.decode(_sealed_frame(SensorHydraulic, {20: (16, 40_502)}))  # 400.02 bar: beyond half a step
+
+
+def test_check_counter_reads_the_alive_counter_nibble():
+    sender, receiver = BenchCodec(), BenchCodec(max_lost_frames=0)
+    stream = [sender.encode(ValveCommand(u_v=0.0, enable=True, sample_index=7)) for _ in range(17)]
+    for msg in stream:  # 17 frames: the counter wraps
+        assert receiver.decode(msg, check_counter=False) == ValveCommand(u_v=0.0, sample_index=7)
+        receiver.check_counter(msg)
+    with pytest.raises(E2ECounterError) as err:
+        receiver.check_counter(stream[-1])
+    assert (err.value.frame, err.value.kind, err.value.received) == ("ValveCommand", "repeated", 1)
+    assert receiver.counter_is_next(0x100, 2) and not receiver.counter_is_next(0x100, 2)
+    assert receiver.counter_check_fast(0x100, 3) and not receiver.counter_is_next(0x110, 0)
+
+
+def test_lost_frames_and_resynchronisation_per_frame():
+    sender, receiver = BenchCodec(), BenchCodec()  # the default tolerance: 2 frames lost
+    valve = [sender.encode(ValveCommand(u_v=0.0)) for _ in range(8)]
+    force = [sender.encode_sensors(_GOOD_SAMPLE)[2] for _ in range(8)]
+    receiver.decode(valve[0])
+    receiver.decode_sensor_force(force[0])
+    receiver.decode_valve_command(valve[3])  # 2 lost: tolerated
+    receiver.decode(force[2])
+    assert receiver.lost_frames() == {"ValveCommand": 2, "SensorForce": 1}
+    with pytest.raises(E2ECounterError) as err:
+        receiver.decode(valve[7])  # 3 lost
+    assert (err.value.kind, err.value.lost, err.value.tolerated) == ("skipped", 3, 2)
+    receiver.resync(SensorForce)
+    receiver.decode(force[0])  # SensorForce resynchronises on any counter ...
+    with pytest.raises(E2ECounterError, match="repeated"):
+        receiver.decode(valve[7])  # ... ValveCommand kept its state
+    receiver.resync()
+    receiver.decode(valve[0])
+    receiver.decode(force[6])
+
+
+@pytest.mark.parametrize("frame_type, decode", [
+    (ValveCommand, "decode_valve_command"), (SensorHydraulic, "decode_sensor_hydraulic"),
+    (SensorMotion, "decode_sensor_motion"), (SensorForce, "decode_sensor_force"),
+    (ControllerStatus, "decode_controller_status"), (BenchCommand, "decode_bench_command"),
+    (BenchReference, "decode_bench_reference"),
+])
+def test_typed_decoders_decode_their_frame_check_its_counter_and_refuse_others(frame_type, decode):
+    sender, receiver = BenchCodec(), BenchCodec()
+    value = {ValveCommand: ValveCommand(u_v=0.5), ControllerStatus: STATUS,
+             BenchCommand: BenchCommand(enable=False, law="ff"),
+             BenchReference: BenchReference(amplitude=5.0, frequency=1.0),
+             SensorHydraulic: SensorHydraulic(sample_index_low=1, p_a=1e5, p_b=2e5, p_s=3e5),
+             SensorMotion: SensorMotion(sample_index_low=1, x_p=0.01, v_p=0.02, x_v=0.03),
+             SensorForce: SensorForce(sample_index=1, f_cell=1.0, p_t=1e5)}[frame_type]
+    msg = sender.encode(value)
+    assert getattr(receiver, decode)(msg) == receiver.quantise(value)
+    with pytest.raises(E2ECounterError, match="repeated"):
+        getattr(receiver, decode)(msg)
+    other = sender.encode(HydraulicCommand(level="low"))
+    stray = can.Message(arbitration_id=0x7FF, is_extended_id=False, data=bytes(8))
+    for wrong, name in ((other, "HydraulicCommand"), (stray, "0x7FF")):
+        with pytest.raises(UnexpectedFrameError) as err:
+            getattr(receiver, decode)(wrong)
+        assert str(err.value) == f"frame {name}: frame type check failed: expected {frame_type.__name__}"
+    receiver.decode(other)  # the refusal did not count HydraulicCommand's frame as received
+
+
+def test_a_dbc_that_does_not_fit_the_codec_is_refused_with_the_reason():
+    def refused(text: str) -> str:
+        with pytest.raises(ValueError) as err:
+            BenchCodec(database=_db(text))
+        return str(err.value)
+
+    needs = 'DBC message ValveCommand: needs E2EProfile "P01" and E2EDataID'
+    assert refused(DBC_TEXT.replace('BA_ "E2EProfile" BO_ 256 "P01";\n', "")) == needs
+    assert refused(DBC_TEXT.replace('BA_ "E2EProfile" BO_ 256 "P01";', 'BA_ "E2EProfile" BO_ 256 "P02";')) == needs
+    assert refused(DBC_TEXT.replace('BA_ "E2EDataID" BO_ 256 64257;\n', "")) == needs
+    detached = load_database()
+    detached.get_message_by_name("ValveCommand").dbc = None  # no DBC attributes at all
+    with pytest.raises(ValueError, match=needs):
+        BenchCodec(database=detached)
+    counter = 'SG_ E2E_Counter : 8|4@1+ (1,0) [0|14] "" ValveDriver,BenchPC'
+    assert refused(DBC_TEXT.replace(counter, counter.replace("8|4@1+ (1,0) [0|14]", "8|4@1- (1,0) [-8|7]"))) == (
+        "DBC message ValveCommand: E2E_Counter must be unsigned 8|4@1")
+    assert refused(DBC_TEXT.replace(counter, counter.replace("8|4@1+", "8|3@1+").replace("[0|14]", "[0|7]"))) == (
+        "DBC message ValveCommand: E2E_Counter must be unsigned 8|4@1")
+    crc = 'SG_ E2E_CRC : 0|8@1+ (1,0) [0|255] "" ValveDriver,BenchPC'
+    assert refused(DBC_TEXT.replace(crc, crc.replace("0|8@1+", "7|8@0+"))) == (
+        "DBC message ValveCommand: E2E_CRC must be unsigned 0|8@1")
+    last = ' SG_ ProgramParameters : 61|1@1+ (1,0) [0|1] "" Controller'
+    assert refused(DBC_TEXT.replace(last, last + '\n SG_ Spare : 62|2@1+ (1,0) [0|3] "" Controller')) == (
+        "DBC message BenchCommand: signals ['Spare'] have no codec field")
+    assert refused(DBC_TEXT.replace("BenchReference", "BenchRef")) == "DBC has no message BenchReference"
+    assert refused(DBC_TEXT.replace('BA_ "E2EDataID" BO_ 769 64305;', 'BA_ "E2EDataID" BO_ 769 64304;')) == (
+        "DBC: E2E data IDs are not unique: [64257, 64272, 64273, 64274, 64280, 64288, 64289, 64291, 64290, "
+        "64292, 64293, 64304, 64304]")
+    assert refused(DBC_TEXT.replace('0 "off" 1 "low" 2 "high" ;', '0 "off" 1 "low" 2 "full" ;', 1)).startswith(
+        "DBC value table HydraulicCommand.PowerLevel differs")
+
+
+def test_a_codec_layout_without_a_dataclass_field_is_refused(monkeypatch):
+    monkeypatch.setitem(codec_module.LAYOUTS, ValveCommand, ("ValveCommand", (
+        ("u_v", "ValveVoltage", codec_module.SI), ("sample_index", "SampleIndexEcho", codec_module.INDEX))))
+    with pytest.raises(ValueError) as err:
+        BenchCodec(database=DB)
+    assert str(err.value) == "codec layout of ValveCommand: no signal for field 'enable'"
+
+
+def test_integer_counts_are_refused_exactly_where_cantools_refuses_them():
+    """A DBC whose ProcessingMedian range is [1e-6, 4095 - 1e-6]: widened by cantools' slack of 1e-6
+    of a step, 0 and 4095 are in it, -1 and 4096 are not; the codec agrees with cantools' strict
+    encoding at each."""
+    db = _db(DBC_TEXT.replace("SG_ ProcessingMedian : 12|12@1+ (1,0) [0|4095]",
+                              "SG_ ProcessingMedian : 12|12@1+ (1,0) [1e-06|4094.999999]"))
+    codec, message = BenchCodec(database=db), db.get_message_by_name("LoopTiming")
+    for median, accepted in ((0, True), (4095, True), (-1, False), (4096, False)):
+        signals = {"E2E_CRC": 0, "E2E_Counter": 0, "ProcessingMedian": median, "ProcessingP99": 0,
+                   "ProcessingMax": 0, "DeadlineMisses": 0}
+        value = LoopTiming(median_us=median, p99_us=0, max_us=0, deadline_misses=0)
+        if accepted:
+            message.encode(signals, strict=True)
+            assert codec.quantise(value) == value
+        else:
+            with pytest.raises(cantools.database.EncodeError):
+                message.encode(signals, strict=True)
+            with pytest.raises(EncodeError, match=f"median_us = {median} is outside the DBC range "
+                                                  r"\[1e-06, 4094.999999\] us"):
+                codec.quantise(value)
+
+
+def test_a_value_exactly_half_a_step_beyond_the_dbc_range_is_received():
+    """PressureA's range [-4.995, 399.995] bar ends half a 0.01 bar step inside the codes -5.0 and
+    400.0 bar: a sender rounding half up sends those for its range's ends, and the receiver takes
+    them (half a step beyond the range, inclusive); one step further is refused."""
+    db = _db(DBC_TEXT.replace("SG_ PressureA : 20|16@1+ (0.01,-5) [-5|400]",
+                              "SG_ PressureA : 20|16@1+ (0.01,-5) [-4.995|399.995]"))
+    codec = BenchCodec(database=db)
+    for raw, p_a in ((0, -5e5), (40_500, 400e5)):
+        assert codec.decode(_sealed_frame(SensorHydraulic, {20: (16, raw)}), check_counter=False).p_a == p_a
+    with pytest.raises(SignalRangeError, match=r"PressureA = 400\.01\d* is outside the DBC range \[-4.995, 399.995\]"):
+        codec.decode(_sealed_frame(SensorHydraulic, {20: (16, 40_501)}))
+
+
+def test_the_generated_hot_path_functions_are_named_after_their_frame():
+    codec = _fresh()  # the names show in tracebacks and profiles
+    for frame_type in FRAMES:
+        assert codec.values_decoder(frame_type).__name__ == f"decode_{frame_type.__name__}"
