@@ -39,16 +39,6 @@ from firmware_py.program_runner import ProgramRunner
 from firmware_py.reference import _raised_cosine
 from firmware_py.reference_programs import ReferenceSelectionError, reference_from_bench
 
-# Communication faults and their fixed reactions (detector actions come from [safety]).
-COMM_ACTIONS = {
-    FaultCode.SENSOR_TIMEOUT: TripAction.INTERLOCK,
-    FaultCode.SENSOR_E2E: TripAction.INTERLOCK,
-    FaultCode.SENSOR_RANGE: TripAction.INTERLOCK,
-    FaultCode.NON_FINITE: TripAction.INTERLOCK,
-    FaultCode.SAMPLE_SEQUENCE: TripAction.INTERLOCK,
-    FaultCode.LOOP_OVERRUN: TripAction.INTERLOCK,
-    FaultCode.INTERNAL: TripAction.INTERLOCK,
-}
 _POWER = {"off": PowerLevel.OFF, "low": PowerLevel.LOW, "high": PowerLevel.HIGH}
 S = BenchState
 _LOOP_CLOSED = (S.HOLD, S.ACTIVE, S.FAULT_REACTION, S.FAULT_HOLD)
@@ -108,7 +98,6 @@ class Supervisor:
         self.base_config = config
         self.derived = derived  # readings the rig has no transducer for (v_p from x_p, x_v from the model)
         self._use_config(config)
-        self.rails = rails
         names = tuple(rails)  # the readings checked against their rails, in one pass
         self._readings = attrgetter(*names) if len(names) > 1 else (lambda s: (getattr(s, names[0]),))
         self._rail_lo = tuple(lo for lo, _ in rails.values())
@@ -129,7 +118,7 @@ class Supervisor:
         self.present = 0
         self.soft_limit_active = False
         self.controller = None
-        self.programs = ProgramLibrary() if programs is None else programs  # the test programs, by id
+        self.programs = programs  # the test programs, by id (None: none loaded)
         self.runner: ProgramRunner | None = None  # what ACTIVE plays
         self.amplitude: PeakValleyCompensator | AmplitudePhaseController | None = None  # the program's amplitude control
         self.program_id = 0  # the runner's program file id (0: a reference the bench PC shaped)
@@ -138,7 +127,8 @@ class Supervisor:
         self.hold_force = 0.0
         self.hold_position = 0.0
         self.position_hold = False
-        self._taper: tuple[float, int, int] | None = None  # (from [N], start sample, length)
+        self._taper: tuple[float, int, int] | None = None  # (from [N], start sample, length): set by the STOP
+        # trip that enters FAULT_REACTION, read only in that state (every other trip leaves it at once)
         self._u_prev = 0.0
         self._saturated_prev = False
         self.last_output: ControlOutput | None = None
@@ -150,9 +140,9 @@ class Supervisor:
         self._uncorrected: tuple[float, float] | None = None
         self._requested = S.DISABLED
         self._request_cmd: BenchCommand | None = None
-        self._blocked: BenchState | None = None  # a refused (or reset) request, until it changes
+        self._blocked = False  # the request was refused (or a reset consumed it): not retried until it changes
         self._power_request = PowerLevel.OFF
-        self._power_blocked: PowerLevel | None = None
+        self._power_blocked = False  # the same for the power request
         self._reset_prev = False
         self._seen_enable_low = False  # the loop arms only on a rising Enable this process has seen
         self._sample_ok_since_fault = False
@@ -206,14 +196,10 @@ class Supervisor:
         if requested == S.DISABLED:
             self._seen_enable_low = True
         if requested != self._requested:
-            self._requested = requested
-            if self._blocked is not None and requested != self._blocked:
-                self._blocked = None
+            self._requested, self._blocked = requested, False
         power = _POWER[cmd.hydraulic_request]
         if power != self._power_request:
-            self._power_request = power
-            if self._power_blocked is not None and power != self._power_blocked:
-                self._power_blocked = None
+            self._power_request, self._power_blocked = power, False
         if cmd.reset_fault and not self._reset_prev:
             self._reset(now)
         self._reset_prev = cmd.reset_fault
@@ -244,8 +230,8 @@ class Supervisor:
         self.first_out, self.trip_action = FaultCode.NONE, TripAction.NONE
         self.latched.clear()
         self.refused = (Request.NONE, RefusalReason.NONE)
-        self._blocked = self._requested if self._requested != S.DISABLED else None  # needs the edge
-        self._power_blocked = self._power_request if self._power_request != PowerLevel.OFF else None
+        self._blocked = self._requested != S.DISABLED  # a request to close the loop needs its edge again
+        self._power_blocked = self._power_request != PowerLevel.OFF
         self.controller = None
 
     def cause_present(self, code: int) -> bool:
@@ -260,8 +246,9 @@ class Supervisor:
 
     # -- faults from outside the sample path (timeouts, frame checks) ---------------------------
     def fault(self, code: FaultCode, why: str, now: float, action: TripAction | None = None) -> None:
-        """Latch a fault found by the outer layers (timeouts, frame checks, loop health)."""
-        self._trip(code, COMM_ACTIONS.get(code, TripAction.INTERLOCK) if action is None else action, why, now)
+        """Latch a fault found by the outer layers (timeouts, frame checks, loop health): an
+        interlock unless ``action`` says otherwise (the bench PC's timeout: its configured action)."""
+        self._trip(code, TripAction.INTERLOCK if action is None else action, why, now)
 
     def _trip(self, code: int, action: TripAction, why: str, now: float) -> None:
         if action == TripAction.NONE:
@@ -282,11 +269,9 @@ class Supervisor:
         self.machine.fire(Event.FAULT, now)
         if action == TripAction.INTERLOCK or not was_controlling:
             self.machine.fire(Event.REACTION_DISABLE, now)
-            self._taper = None
             if action == TripAction.INTERLOCK:
                 self._set_power(PowerLevel.OFF)
-                if self._power_request != PowerLevel.OFF:  # off until the request goes off once
-                    self._power_blocked = self._power_request
+                if self._power_request != PowerLevel.OFF:  # refused from now; _power_requests blocks it
                     self.refused = (Request.POWER_ON, RefusalReason.FAULT_LATCHED)
         elif action == TripAction.STOP:
             start = self.f_ref if not self.position_hold else self.last_force
@@ -302,20 +287,19 @@ class Supervisor:
         self.samples += 1
         self.invalid = self._invalid_readings(s)
         if self.machine.state == S.INIT:
-            if self.invalid:
-                if self._request_cmd is not None and self._requested != S.DISABLED:
-                    self._refuse(Request.ENABLE, RefusalReason.NOT_READY, self._invalid_names())
+            if self.invalid:  # a pending request stays NOT_READY (on_bench_command); InvalidSensors says why
                 return self._open()
             self.machine.fire(Event.SENSORS_VALID, now)
-            if self.refused[1] == RefusalReason.NOT_READY:
+            if self.refused[1] == RefusalReason.NOT_READY:  # (the request may have been withdrawn since)
                 self.refused = (Request.NONE, RefusalReason.NONE)
         # feedback_force(s, self.config), with the configuration's constants kept
         self.last_force = s.f_cell if self._cell_feedback else self._area_a * (s.p_a - self._alpha * s.p_b)
+        x = self._inputs
+        x.s = s  # before the requests: a hold they start holds this sample's position
         self._requests(s, now)
         if self.runner is not None:
             self._program_stop()
-        x = self._inputs
-        x.s, x.f_fb, x.f_l = s, self.last_force, self._area_a * s.p_a - self._area_b * s.p_b
+        x.f_fb, x.f_l = self.last_force, self._area_a * s.p_a - self._area_b * s.p_b
         x.invalid, x.u_prev, x.saturated_prev = self.invalid, self._u_prev, self._saturated_prev
         x.power, x.supply_armed = self.power, self.supply.armed
         self._setpoint_inputs(x)
@@ -382,7 +366,7 @@ class Supervisor:
             return amplitude.command(f_ref, rate, runner.scale)
         if amplitude is not None:
             amplitude.interrupt()  # frozen while it holds or reacts to a fault
-        if state == S.FAULT_REACTION and self._taper is not None:
+        if state == S.FAULT_REACTION:
             start, k_start, n = self._taper
             w, dw = _raised_cosine((self.samples - k_start) / n)
             return start * (1.0 - w), -start * dw / (n * self.config.dt)
@@ -393,7 +377,7 @@ class Supervisor:
         if self._power_request != self.power:
             self._power_requests()
         want = self._requested
-        if self._request_cmd is None or (self._blocked is not None and want == self._blocked):
+        if self._request_cmd is None or self._blocked:
             return
         if want != S.DISABLED and not self._seen_enable_low:
             return
@@ -407,9 +391,9 @@ class Supervisor:
             elif state == S.FAULT_HOLD:
                 self.machine.fire(Event.DISABLE, now)
             return
-        if state == S.DISABLED and not self._enable(s, now):
-            return
-        state = self.machine.state
+        if state == S.DISABLED:
+            self._enable(s, now)
+            state = self.machine.state
         if want == S.ACTIVE and state == S.HOLD:
             self._activate(now)
         elif want == S.HOLD and state == S.ACTIVE:
@@ -418,7 +402,7 @@ class Supervisor:
 
     def _power_requests(self) -> None:
         want = self._power_request
-        if want == self.power or (self._power_blocked is not None and want == self._power_blocked):
+        if want == self.power or self._power_blocked:
             return
         if want == PowerLevel.OFF:
             self._set_power(PowerLevel.OFF)
@@ -430,7 +414,7 @@ class Supervisor:
         else:
             self._set_power(want)
             return
-        self._power_blocked = want
+        self._power_blocked = True
 
     def _set_power(self, level: PowerLevel) -> None:
         if level != self.power:
@@ -438,7 +422,7 @@ class Supervisor:
         self.power = level
         self.supply.command(level)
 
-    def _enable(self, s: SensorSample, now: float) -> bool:
+    def _enable(self, s: SensorSample, now: float) -> None:
         """DISABLED -> HOLD if every guard holds; else refused with the reason."""
         cmd = self._request_cmd
         reason = why = None
@@ -458,8 +442,8 @@ class Supervisor:
                 reason, why = RefusalReason.CONFIG, str(exc)
         if reason is not None:
             self._refuse(Request.ENABLE, reason, why)
-            self._blocked = self._requested
-            return False
+            self._blocked = True
+            return
         if config.feedback != self.config.feedback or config.law != self.config.law:
             self._build_detectors_keeping(config)
         self._use_config(config)
@@ -471,7 +455,6 @@ class Supervisor:
         self.controller.reset(f_measured=self.last_force)
         self._hold_here(force=self.last_force)
         self._say(f"enabled, law {cmd.law}, holding {self.hold_force / 1e3:.2f} kN")
-        return True
 
     def _build_detectors_keeping(self, config: ControllerConfig) -> None:
         power = self.power
@@ -489,7 +472,6 @@ class Supervisor:
             else (ref.amplitude, ref.frequency, ref.offset))
         goes_on = (self.runner is not None and self.runner.resumable and selection == self._selection
                    and not self.position_hold)
-        program = None
         if not goes_on:
             try:
                 program = reference_from_bench(
@@ -498,11 +480,11 @@ class Supervisor:
                     programs=self.programs, program_parameters=cmd.program_parameters)
             except (ValueError, ReferenceSelectionError) as exc:
                 self._refuse(Request.ACTIVATE, RefusalReason.CONFIG, str(exc))
-                self._blocked = self._requested
+                self._blocked = True
                 return
         if self.invalid & self._required():
             self._refuse(Request.ACTIVATE, RefusalReason.FEEDBACK_INVALID, self._invalid_names())
-            self._blocked = self._requested
+            self._blocked = True
             return
         if self.position_hold:  # back to force control from a position hold: bumpless at the force
             self.controller.reset(f_measured=self.last_force)
@@ -546,7 +528,7 @@ class Supervisor:
 
     def _command(self, s: SensorSample, now: float) -> Command:
         state = self.machine.state
-        if state == S.FAULT_REACTION and self._taper is not None:
+        if state == S.FAULT_REACTION:
             start, k_start, n = self._taper
             if self.samples - k_start >= n:
                 self._taper = None

@@ -991,15 +991,20 @@ def test_loop_timing_deadline_misses_saturate_at_65535():
 
 def test_the_constructor_hands_its_arguments_to_the_supervisor_and_keeps_its_codec():
     log, c, programs = io.StringIO(), codec(), ProgramLibrary()
-    rails = dict(c.sensor_rails())
+    rails = dict(c.sensor_rails(), p_a=(0.0, 100 * BAR))  # a rig whose p_A transducer ends at 100 bar
     fw = FirmwareFrames(QUIET, mode="lockstep", fixed_point=True, codec=c, log=log, now=2.5, rails=rails,
                         derived=bit_of_v_p(), programs=programs)
-    assert fw.codec is c and fw.sup.log is log and fw.sup.rails is rails and fw.sup.programs is programs
+    assert fw.codec is c and fw.sup.log is log and fw.sup.programs is programs
     assert (fw.sup.fixed_point, fw.sup.derived, fw.sup.machine.entered_at) == (True, bit_of_v_p(), 2.5)
     default = FirmwareFrames(QUIET, log=log)
     assert (default.sup.fixed_point, default.sup.derived, default.sup.machine.entered_at) == (False, 0, 0.0)
-    assert default.sup.rails == BenchCodec().sensor_rails()
     assert default.sup.programs.ids == default_library().ids
+    s = reading(p_a=150 * BAR, p_b=100 * BAR)  # beyond the given rail, inside the codec's
+    fw.sup.on_sample(s, 2.5)
+    default.sup.on_sample(s, 0.0)
+    assert (fw.sup.invalid, default.sup.invalid) == (1 << 0, 0)  # bit 0: p_A
+    default.sup.on_sample(replace(s, p_a=c.sensor_rails()["p_a"][1]), DT)
+    assert default.sup.invalid == 1 << 0
 
 
 def bit_of_v_p() -> int:

@@ -1141,7 +1141,7 @@ def test_the_law_adapts_only_while_active():
 POSITION_HOLD = QUIET.with_changes(safety=replace(QUIET.safety, hold="position"))
 
 
-@pytest.mark.parametrize("dx", [0.0, 1e-3, -2e-3, 0.05, -0.05])
+@pytest.mark.parametrize("dx", [0.0, 1e-3, -2e-3, 0.025, -0.025, 0.05, -0.05])  # gain 60/m: u = 1.5 at 25 mm
 def test_a_position_hold_commands_its_gain_times_the_position_error_within_the_valve_range(dx):
     x0 = 0.01
     rig = Logged(POSITION_HOLD, hydraulic_request="high")
@@ -1232,11 +1232,30 @@ def _following(r) -> SensorSample:
     return reading(r.sup.f_ref)
 
 
-def test_a_program_stop_tapers_out_and_its_clearing_tapers_back_in_and_both_are_said():
-    rig = _with_programs(enable=True, hold=True, reference_mode="scenario", scenario_id=11)
+def _playing(rig: Logged, played: int) -> None:
+    """From HOLD: ACTIVE for ``played`` samples, the force following the setpoint."""
     rig.step(reading(), 2)
     rig.request(hold=False)
-    rig.step(_following, 300)
+    rig.step(_following, played)
+
+
+def _played_held_and_active_again(rig: Logged, played: int, held: int = 2, meanwhile=None):
+    """From HOLD: ACTIVE for ``played`` samples, HOLD for ``held``, ``meanwhile()``, ACTIVE again
+    for 2 samples, the force following; the runner that played first."""
+    _playing(rig, played)
+    runner = rig.sup.runner
+    rig.request(hold=True)
+    rig.step(_following, held)
+    if meanwhile is not None:
+        meanwhile()
+    rig.request(hold=False)
+    rig.step(_following, 2)
+    return runner
+
+
+def test_a_program_stop_tapers_out_and_its_clearing_tapers_back_in_and_both_are_said():
+    rig = _with_programs(enable=True, hold=True, reference_mode="scenario", scenario_id=11)
+    _playing(rig, 300)
     rig.request(stop_program=True)
     rig.step(_following, 3)
     assert rig.sup.runner.state == ProgramState.TAPER_OUT
@@ -1254,14 +1273,7 @@ def test_a_program_stop_tapers_out_and_its_clearing_tapers_back_in_and_both_are_
 
 def test_hold_then_active_again_with_the_same_selection_goes_on_where_it_was():
     rig = _with_programs(enable=True, hold=True, reference_mode="scenario", scenario_id=11)
-    rig.step(reading(), 2)
-    rig.request(hold=False)
-    rig.step(_following, 400)
-    runner = rig.sup.runner
-    rig.request(hold=True)
-    rig.step(_following, 10)
-    rig.request(hold=False)
-    rig.step(_following, 2)
+    runner = _played_held_and_active_again(rig, 400, held=10)
     assert rig.sup.runner is runner and "firmware: active: reference scenario (goes on)" in rig.said
     rig.request(hold=True)
     rig.step(_following, 2)
@@ -1410,3 +1422,517 @@ def test_refusals_of_enable_and_reset_give_the_reason_and_the_figures():
     latched.reset()
     assert latched.sup.refused == (Request.RESET, RefusalReason.CAUSE_PRESENT)
     assert "firmware: refused reset: cause_present (supply_window still present)" in latched.said
+
+
+# -- the supervisor's remaining edges (issue 13: its mutation run's survivors) --------------------
+
+def _rig_with(config=QUIET, **supervisor) -> Logged:
+    """A Logged rig whose supervisor is built with ``supervisor``'s arguments (Enable low seen)."""
+    rig = Logged(config)
+    rig.sup = Supervisor(config, RAILS, log=rig.out, **supervisor)
+    rig.request()
+    return rig
+
+
+@pytest.mark.parametrize("names", [("p_a",), ("p_a", "p_b"), tuple(RAILS)], ids=["one rail", "two", "all"])
+def test_each_reading_with_a_rail_is_checked_against_it_however_many_there_are(names):
+    sup = Supervisor(QUIET, {n: RAILS[n] for n in names})
+    s = reading()
+    sup.on_sample(s, 0.0)
+    assert sup.invalid == 0 and sup.state == S.DISABLED
+    for k, name in enumerate(names, 1):
+        sup.on_sample(replace(s, **{name: RAILS[name][1]}), k * DT)
+        assert sup.invalid == sensor_mask(name)
+    sup.on_sample(replace(s, **{n: RAILS[n][0] for n in names}), 0.5)
+    assert sup.invalid == sensor_mask(*names)
+
+
+def test_the_law_is_the_float_one_unless_the_fixed_point_one_is_asked_for():
+    from firmware_py.fixed_point import FixedPointForceController
+
+    for rig, law in ((_rig_with(), ForceController), (_rig_with(fixed_point=True), FixedPointForceController)):
+        rig.request(enable=True, hold=True, hydraulic_request="high")
+        rig.step(reading(), 2)
+        assert rig.state == S.HOLD and type(rig.sup.controller) is law
+
+
+def test_a_law_the_firmware_cannot_build_is_refused_with_the_configurations_words():
+    rig = _rig_with(QUIET.with_changes(kv_adaptation=replace(QUIET.kv_adaptation, enabled=True)), fixed_point=True)
+    rig.request(enable=True, hold=True, hydraulic_request="high", law="ff")
+    rig.step(reading(), 3)
+    assert rig.state == S.DISABLED and rig.sup.refused == (Request.ENABLE, RefusalReason.CONFIG)
+    refusal = [line for line in rig.said if line.startswith("firmware: refused enable: config (")]
+    assert len(refusal) == 1 and "gains.ff.kv_adaptation.enabled" in refusal[0]
+    assert "the fixed-point law has no k_v adaptation yet" in refusal[0]
+
+
+def test_enable_takes_the_law_switch_and_feedback_of_the_request():
+    rig = _rig_with(QUIET.with_changes(feedback="cell", switch="valve"))
+    rig.request(enable=True, hold=True, hydraulic_request="high", law="comp2", switch="reference",
+                feedback="pressure")
+    s = reading(12e3, residual=4e3)  # the cell reads 4 kN more than the chambers carry
+    rig.step(s, 2)
+    assert rig.state == S.HOLD
+    assert (rig.sup.config.law, rig.sup.config.switch, rig.sup.config.feedback) == ("comp2", "reference", "pressure")
+    assert rig.sup.last_force == pytest.approx(CONFIG.area_a * (s.p_a - CONFIG.alpha * s.p_b), rel=1e-12)
+
+
+def test_re_enabling_with_the_same_law_keeps_the_detectors_and_a_new_law_gets_new_ones():
+    rig = closed()
+    before = list(rig.sup.detectors)
+    rig.request(enable=False)
+    rig.step(reading())
+    rig.request(enable=True)
+    rig.step(reading())
+    assert rig.state == S.HOLD and all(a is b for a, b in zip(rig.sup.detectors, before, strict=True))
+    rig.request(enable=False)
+    rig.step(reading())
+    rig.request(enable=True, law="comp1")
+    rig.step(reading())
+    assert rig.state == S.HOLD and not any(a is b for a, b in zip(rig.sup.detectors, before))
+
+
+def test_the_detectors_rebuilt_by_a_law_change_find_the_supply_still_armed():
+    """A pressure order broken from the very sample of an enable that changes the law is counted
+    from that sample: the rebuilt supply window keeps the power level it had entered."""
+    rig = Rig(hydraulic_request="high")
+    rig.step(reading(), 5)
+    assert rig.sup.supply.armed
+    broken = reading(p_a=250 * BAR + 2 * SC.pressure_order.tolerance, p_b=100 * BAR)
+    assert QUIET.law == "comp1"
+    detectors = rig.sup.detectors
+    rig.request(enable=True, hold=True, law="pi")  # a law change: the detectors are built anew
+    rig.step(broken)
+    assert rig.state == S.HOLD and rig.sup.detectors is not detectors
+    assert rig.sup.present & bit(FaultCode.PRESSURE_ORDER)
+
+
+def test_the_sample_that_closes_the_loop_starts_from_a_closed_unsaturated_valve():
+    rig = closed()  # the first sample of the supervisor closes the loop
+    assert rig.sup.present & bit(FaultCode.VALVE_SATURATION) == 0
+    rig.request(enable=False)
+    rig.step(reading(), 2)
+    rig.request(enable=True)
+    rig.step(reading())
+    assert rig.state == S.HOLD and rig.sup.present & bit(FaultCode.VALVE_SATURATION) == 0
+
+
+def test_a_piston_moving_while_the_valve_is_closed_does_not_make_its_readings_frozen():
+    """The specimen pushes the piston of a disabled actuator: p_A, p_B and F_cell stay the same
+    sample after sample, but nothing the valve did moved it."""
+    rig = Rig(hydraulic_request="high")
+    rig.step(reading())
+    rig.step(lambda r: r.moving(2 * SC.frozen_sensor.min_velocity), 3 * SC.frozen_sensor.samples)
+    assert (rig.state, rig.sup.first_out, rig.sup.present) == (S.DISABLED, FaultCode.NONE, 0)
+
+
+def test_a_saturated_law_counts_as_valve_saturation_where_the_soft_limit_narrows_its_command():
+    sl = SC.soft_limits
+    x_p = -sl.envelope + 0.5 * sl.zone  # half the zone left towards -L/2: at most half the opening
+    rig = closed(first=reading(x_p=x_p))
+    rig.sup.controller = FakeLaw(rig.sup.controller, u_v=1.0, saturated=True)
+    n = round(SC.valve_saturation.upper / DT)
+    c = rig.step(reading(x_p=x_p))
+    assert c.u_v == pytest.approx(0.5) and rig.sup.soft_limit_active and rig.sup.last_output is c.output
+    rig.step(reading(x_p=x_p), n + 1)
+    assert FaultCode.VALVE_SATURATION in rig.sup.latched
+
+
+def test_without_a_spool_monitor_the_spool_model_follows_the_commands():
+    rig = _rig_with(derived=sensor_mask("x_v"))
+    rig.request(enable=True, hold=True, hydraulic_request="high")
+    rig.step(reading())
+    rig.sup.controller = FakeLaw(rig.sup.controller, u_v=0.5)
+    rig.step(reading(), 50)  # 50 ms: several time constants of the valve
+    assert rig.sup.predicted_spool() == pytest.approx(0.5, abs=0.01)
+
+
+def test_the_supply_window_stays_quiet_while_off_and_arms_once_p_s_entered_the_window():
+    settle = round(SC.supply_window.settle_s / DT) + SC.supply_window.persistence + 5
+    off = Rig()
+    off.step(reading(), settle)
+    assert (off.state, off.sup.first_out, off.sup.supply.armed) == (S.DISABLED, FaultCode.NONE, False)
+    for level, p_s in (("high", 250 * BAR), ("low", SC.supply_window.low_pressure)):
+        rig = Rig(hydraulic_request=level)
+        rig.step(reading(p_s=p_s), settle)
+        assert (rig.sup.first_out, rig.sup.power.name.lower(), rig.sup.supply.armed) == (FaultCode.NONE, level, True)
+
+
+def test_a_refused_power_request_names_the_invalid_readings_and_waits_for_a_new_request():
+    rig = Logged()
+    rig.step(reading())
+    rig.request(hydraulic_request="high")
+    rig.step(replace(reading(), p_a=RAILS["p_a"][1], p_b=RAILS["p_b"][0]))
+    assert rig.sup.refused == (Request.POWER_ON, RefusalReason.FEEDBACK_INVALID)
+    assert "firmware: refused power_on: feedback_invalid (invalid p_a, p_b)" in rig.said
+    rig.step(reading(), 5)  # the readings are back, the request has not changed
+    assert rig.sup.power == PowerLevel.OFF
+    rig.request(hydraulic_request="off")
+    rig.request(hydraulic_request="high")
+    rig.step(reading())
+    assert rig.sup.power == PowerLevel.HIGH
+
+
+@pytest.mark.parametrize("law, granted", [("pi", True), ("comp1", False)])
+def test_the_readings_power_on_needs_are_those_of_the_requested_law(law, granted):
+    """p_T is read by the compensating laws only (the configuration's own law is comp1)."""
+    rig = Rig(law=law)
+    rig.step(reading())
+    rig.request(hydraulic_request="high")
+    rig.step(at_rail("p_t"))
+    assert rig.sup.power == (PowerLevel.HIGH if granted else PowerLevel.OFF)
+
+
+def test_a_request_withdrawn_during_init_leaves_nothing_refused():
+    rig = Rig(enable=True, hold=True, hydraulic_request="high")
+    assert rig.sup.refused == (Request.ENABLE, RefusalReason.NOT_READY)
+    rig.request(enable=False)
+    rig.step(reading())
+    assert (rig.state, rig.sup.refused) == (S.DISABLED, (Request.NONE, RefusalReason.NONE))
+
+
+def test_a_restarted_firmware_keeps_reporting_the_missing_enable_edge_after_init():
+    rig = Logged()
+    rig.sup = Supervisor(QUIET, RAILS, log=rig.out)  # no Enable = 0 seen
+    rig.request(enable=True, hold=True, hydraulic_request="high")
+    rig.step(at_rail("p_a"))
+    rig.step(reading(), 2)
+    assert (rig.state, rig.sup.refused) == (S.DISABLED, (Request.ENABLE, RefusalReason.NEEDS_ENABLE_EDGE))
+
+
+def test_two_needed_readings_at_their_rails_with_the_loop_closed_are_both_named():
+    rig = _held_at(0.0)
+    rig.step(replace(reading(), p_a=RAILS["p_a"][1], v_p=RAILS["v_p"][0]))
+    assert rig.sup.trips[-1].detail == "invalid reading of p_a, v_p (at or beyond the transducer's rail)"
+
+
+def test_an_activation_with_a_needed_reading_invalid_is_refused_before_the_interlock_of_that_sample():
+    rig = _held_at(0.0)
+    rig.request(hold=False)
+    rig.step(at_rail("p_a"))
+    assert "firmware: refused activate: feedback_invalid (invalid p_a)" in rig.said
+    assert S.ACTIVE not in [target for *_, target in rig.sup.machine.history]
+    assert rig.state == S.FAULT_DISABLED and rig.sup.first_out == FaultCode.SENSOR_RANGE
+
+
+def test_an_unknown_program_is_refused_with_the_programs_that_are_loaded():
+    from firmware_py.program import default_library
+
+    rig = _with_programs(enable=True, hold=True, reference_mode="scenario", scenario_id=99)
+    rig.step(reading(), 2)
+    rig.request(hold=False)
+    rig.step(reading())
+    loaded = ", ".join(map(str, default_library().ids))
+    assert f"firmware: refused activate: config (no test program 99 is loaded (loaded: {loaded}))" in rig.said
+
+
+def _played(rig: Logged, n: int) -> list[float]:
+    """The setpoints of n samples of a loop whose force follows them exactly [N]."""
+    rig.step(_following, n)
+    return [c.f_ref for c in rig.commands[-n:]]
+
+
+def test_a_program_with_the_bench_pcs_parameters_plays_them_and_starts_afresh_when_they_change():
+    rig = _with_programs(enable=True, hold=True, reference_mode="scenario", scenario_id=1, program_parameters=True)
+    rig.sup.on_bench_reference(BenchReference(amplitude=10e3, frequency=2.0, offset=2e3))
+    rig.step(reading(), 2)
+    rig.request(hold=False)
+    played = _played(rig, 1000)  # two periods of the bench PC's 2 Hz
+    assert max(played) == pytest.approx(12e3, rel=1e-3) and min(played) == pytest.approx(-8e3, rel=1e-3)
+    runner = rig.sup.runner
+    rig.request(hold=True)
+    rig.step(_following, 2)
+    rig.sup.on_bench_reference(BenchReference(amplitude=5e3, frequency=2.0, offset=2e3))
+    rig.request(hold=False)
+    rig.step(_following, 2)  # (the helper below cannot: this rig's first ACTIVE is measured above)
+    assert rig.sup.runner is not runner and "firmware: active: reference scenario (goes on)" not in rig.said
+
+
+def test_a_held_program_goes_on_after_a_change_of_the_bench_pc_parameters_it_does_not_use():
+    rig = _with_programs(enable=True, hold=True, reference_mode="scenario", scenario_id=1)
+    runner = _played_held_and_active_again(rig, 300, meanwhile=lambda: rig.sup.on_bench_reference(
+        BenchReference(amplitude=5e3, frequency=3.0, offset=1e3)))
+    assert rig.sup.runner is runner and "firmware: active: reference scenario (goes on)" in rig.said
+
+
+def test_a_bench_pc_sine_goes_on_with_the_same_parameters_and_starts_afresh_with_others():
+    rig = _with_programs(enable=True, hold=True, reference_mode="sine", scenario_id=11)
+    rig.sup.on_bench_reference(BenchReference(amplitude=10e3, frequency=2.0, offset=0.0))
+    first = _played_held_and_active_again(rig, 300)
+    assert rig.sup.program_id == 0 and rig.sup.amplitude is None  # a sine the bench PC shaped, not program 11
+    assert rig.sup.runner is first
+    rig.request(hold=True)
+    rig.step(_following, 2)
+    rig.sup.on_bench_reference(BenchReference(amplitude=12e3, frequency=2.0, offset=0.0))
+    rig.request(hold=False)
+    rig.step(_following, 2)
+    assert rig.sup.runner is not first
+
+
+def test_active_again_after_a_block_ends_pause_resumes_the_program(tmp_path):
+    from firmware_py.program import ProgramLibrary
+
+    (tmp_path / "pause.toml").write_text("""id = 21
+[[segment]]
+type = "block"
+repeat = 1
+end = "hold"
+[[segment.segment]]
+type = "ramp"
+to_kn = 5.0
+time_s = 0.1
+[[segment]]
+type = "ramp"
+to_kn = 0.0
+time_s = 0.1
+""")
+    rig = _rig_with(programs=ProgramLibrary.from_paths([tmp_path]))
+    rig.request(enable=True, hold=True, hydraulic_request="high", reference_mode="scenario", scenario_id=21)
+    rig.step(reading(), 2)
+    rig.request(hold=False)
+    rig.step(_following, 150)
+    assert rig.sup.runner.state == ProgramState.PAUSED  # at the last value of the ramp (4.95 kN)
+    assert [c.f_ref for c in rig.commands[-20:]] == [pytest.approx(4.95e3)] * 20
+    rig.request(hold=True)
+    rig.step(_following, 3)
+    rig.request(hold=False)
+    played = _played(rig, 50)
+    assert rig.sup.runner.state == ProgramState.RUNNING and played[-1] == pytest.approx(2.5e3, rel=0.05)
+
+
+def test_a_program_stop_tapers_over_the_configured_stop_time():
+    taper = 0.25
+    config = QUIET.with_changes(safety=replace(QUIET.safety, stop_taper_s=taper))
+    from firmware_py.program import default_library
+
+    rig = _rig_with(config, programs=default_library())
+    rig.request(enable=True, hold=True, hydraulic_request="high", reference_mode="scenario", scenario_id=1)
+    _playing(rig, 300)
+    rig.request(stop_program=True)
+    rig.step(_following, round(taper / DT) - 2)
+    assert rig.sup.runner.state == ProgramState.TAPER_OUT
+    rig.step(_following, 3)
+    assert rig.sup.runner.state == ProgramState.STOPPED and rig.commands[-1].f_ref == 0.0
+
+
+def test_a_program_stop_while_held_does_nothing_to_the_program():
+    rig = _with_programs(enable=True, hold=True, reference_mode="scenario", scenario_id=1)
+    _playing(rig, 300)
+    rig.request(hold=True)
+    rig.step(_following, 2)
+    rig.request(stop_program=True)
+    rig.step(_following, 5)
+    assert rig.sup.runner.state == ProgramState.RUNNING and "firmware: program stop: tapering to 0 N" not in rig.said
+
+
+def test_amplitude_control_gives_the_law_its_corrected_rate_keeps_the_programs_own_and_stops_at_zero():
+    """A loop whose force follows at 95 % and 500 N high: the correction raises the command's
+    amplitude and offsets it; the law gets the corrected command and its rate, the record the
+    program's own sine (30 kN); a program stop tapers the corrections too, to exactly 0 N."""
+    rig = _with_programs(enable=True, hold=True, reference_mode="scenario", scenario_id=11)
+    given = []
+
+    class Recording(FakeLaw):
+        def step(self, s, f_ref, rate):
+            given.append((f_ref, rate))
+            return super().step(s, f_ref, rate)
+
+    rig.step(reading(), 2)
+    rig.sup.controller = Recording(rig.sup.controller)
+    rig.request(hold=False)
+    programs = []
+    for _ in range(4000):
+        rig.step(lambda r: reading(0.95 * r.sup.f_ref + 500.0))
+        programs.append(rig.sup.f_program)
+    assert rig.sup.amplitude.g > 1.0 and rig.sup.amplitude.d != 0.0
+    assert max(programs[-1000:]) == pytest.approx(30e3, rel=1e-4)
+    assert max(c.f_ref for c in rig.commands[-1000:]) > 30.5e3
+    k = len(given) - 300
+    numeric = (given[k + 1][0] - given[k - 1][0]) / (2 * DT)
+    assert given[k][1] == pytest.approx(numeric, rel=1e-3, abs=1.0)
+    rig.request(stop_program=True)
+    rig.step(lambda r: reading(0.95 * r.sup.f_ref + 500.0), round(SC.stop_taper_s / DT) + 5)
+    assert rig.sup.runner.state == ProgramState.STOPPED and rig.commands[-1].f_ref == 0.0
+
+
+def test_active_from_a_position_hold_goes_back_to_force_control_bumplessly_at_the_measured_force():
+    rig = Logged(POSITION_HOLD, enable=True, hold=True, hydraulic_request="high")
+    rig.step(reading(12e3, x_p=0.01), 3)
+    assert rig.sup.position_hold and rig.sup.hold_position == 0.01  # the position of the sample that closed it
+    resets = []
+
+    class Resetting(FakeLaw):
+        def reset(self, f_measured: float) -> None:
+            resets.append(f_measured)
+            super().reset(f_measured)
+
+    rig.sup.controller = Resetting(rig.sup.controller)
+    rig.request(hold=False)
+    c = rig.step(reading(15e3, x_p=0.01))
+    assert rig.state == S.ACTIVE and not rig.sup.position_hold and c.output is not None
+    assert resets == [rig.sup.last_force] and rig.sup.last_force == pytest.approx(15e3, rel=1e-3)
+    assert rig.sup.hold_force == rig.sup.last_force and c.f_ref == pytest.approx(rig.sup.last_force, abs=1e-6)
+
+
+def test_a_stop_from_a_position_hold_tapers_from_the_measured_force():
+    """The specimen crept from 12 to 15 kN while the position was held: the stop starts at 15 kN."""
+    rig = Logged(POSITION_HOLD, enable=True, hold=True, hydraulic_request="high")
+    rig.step(reading(12e3), 3)
+    rig.step(reading(15e3), 3)
+    rig.sup.fault(FaultCode.BENCH_PC_TIMEOUT, "silent", rig.now, action=TripAction.STOP)
+    c = rig.step(reading(15e3))
+    n = round(SC.stop_taper_s / DT)
+    assert not rig.sup.position_hold
+    assert c.f_ref == pytest.approx(_raised_cosine_taper(rig.sup.last_force, 1, n), rel=1e-9)
+    assert c.f_ref == pytest.approx(15e3, rel=2e-3)
+
+
+def test_a_stop_taper_shorter_than_a_period_ends_in_the_next_sample():
+    config = QUIET.with_changes(safety=replace(QUIET.safety, stop_taper_s=0.4 * DT))
+    rig = Logged(config, enable=True, hold=True, hydraulic_request="high")
+    rig.step(reading(10e3), 3)
+    rig.sup.fault(FaultCode.BENCH_PC_TIMEOUT, "silent", rig.now, action=TripAction.STOP)
+    c = rig.step(reading(10e3))
+    assert (rig.state, c.f_ref, c.enable) == (S.FAULT_HOLD, 0.0, True)
+
+
+def test_a_hold_reaction_is_recorded_at_the_time_of_the_fault():
+    rig = Logged(enable=True, hold=True, hydraulic_request="high")
+    rig.step(reading(), 3)
+    before = len(rig.sup.machine.history)
+    rig.sup.fault(FaultCode.BENCH_PC_TIMEOUT, "silent", 0.75, action=TripAction.HOLD)
+    assert [(t, target) for t, _, _, target in rig.sup.machine.history[before:]] == [
+        (0.75, S.FAULT_REACTION), (0.75, S.FAULT_HOLD)]
+
+
+def test_enable_low_in_fault_hold_disables_the_valve_in_that_sample():
+    rig = Logged(enable=True, hold=True, hydraulic_request="high")
+    rig.step(reading(), 3)
+    rig.sup.fault(FaultCode.BENCH_PC_TIMEOUT, "silent", rig.now, action=TripAction.HOLD)
+    rig.step(reading())
+    assert rig.state == S.FAULT_HOLD
+    rig.request(enable=False)
+    c = rig.step(reading())
+    assert (rig.state, c.u_v, c.enable) == (S.FAULT_DISABLED, 0.0, False)
+
+
+def test_a_reset_with_nothing_latched_or_during_a_stop_taper_changes_nothing():
+    held = _held_at(0.0)
+    held.reset()
+    c = held.step(reading())
+    assert held.state == S.HOLD and c.enable and "firmware: fault reset by the bench PC" not in held.said
+    stop = _logged_stop()
+    stop.step(reading())
+    stop.reset()
+    c = stop.step(reading())
+    assert (stop.state, stop.sup.first_out, c.enable) == (S.FAULT_REACTION, FaultCode.BENCH_PC_TIMEOUT, True)
+    assert stop.sup.latched == {int(FaultCode.BENCH_PC_TIMEOUT)}
+    assert "firmware: fault reset by the bench PC" not in stop.said
+
+
+def test_a_reset_is_refused_while_the_first_detectors_cause_persists():
+    """FaultCode 32 (force upper, the stop action): the loop holds 0 N but the force stays beyond."""
+    assert FaultCode.FORCE_UPPER == FIRST_DETECTOR and SC.force.upper_action == TripAction.STOP
+    rig = _held_at(0.0)
+    beyond = reading(1.05 * SC.force.upper)
+    rig.step(beyond, round(SC.stop_taper_s / DT) + 2)
+    assert rig.state == S.FAULT_HOLD and rig.sup.first_out == FaultCode.FORCE_UPPER
+    rig.reset()
+    rig.step(beyond)
+    assert rig.state == S.FAULT_HOLD and rig.sup.refused == (Request.RESET, RefusalReason.CAUSE_PRESENT)
+    assert "firmware: refused reset: cause_present (force_upper still present)" in rig.said
+
+
+def test_a_range_fault_is_present_again_when_its_reading_goes_back_to_the_rail():
+    rig = _held_at(0.0)
+    rig.step(at_rail("p_a"))
+    rig.step(reading())  # a valid sample: the cause had cleared ...
+    rig.step(at_rail("p_a"))  # ... and is back
+    rig.reset()
+    assert rig.state == S.FAULT_DISABLED and rig.sup.refused == (Request.RESET, RefusalReason.CAUSE_PRESENT)
+
+
+def test_a_refused_reset_names_every_cause_still_present():
+    rig = _held_at(0.0)
+    tank = reading(p_t=CONFIG.p_t + 2 * SC.supply_window.tank_tolerance)
+    rig.step(tank, SC.supply_window.persistence + 1)
+    assert rig.sup.first_out == FaultCode.SUPPLY_WINDOW
+    rig.sup.fault(FaultCode.SENSOR_RANGE, "p_A out of its range", rig.now)
+    rig.step(replace(tank, p_a=RAILS["p_a"][1]))
+    rig.reset()
+    assert "firmware: refused reset: cause_present (sensor_range, supply_window still present)" in rig.said
+
+
+def test_trip_details_give_their_figures_to_the_last_digit_shown():
+    """Values chosen where a scale off by 0.1 % (kN, mm) or 0.001 % (bar) changes the digits."""
+    cell = _held_at(0.0)
+    cell.step(reading(0.0, residual=120e3), SC.cell_plausibility.persistence)
+    assert cell.sup.trips[-1].detail == "cell_plausibility: F_cell - model = +120.0 kN"
+    brk = _held_at(60e3, x_p=0.2)
+    drop = reading(15e3, x_p=0.2)
+    brk.step(drop)
+    assert brk.sup.trips[-1].detail.startswith(f"specimen_break: F_cell = +{drop.f_cell / 1e3:.2f} kN (peak ")
+    assert brk.sup.trips[-1].detail.endswith("x_p = 200.0 mm, v_p = 0.000 m/s")
+    assert f"{drop.f_cell / 1e3:.2f}" != f"{drop.f_cell / 1001:.2f}"
+    motion = _held_at(0.0)
+    motion.step(reading(0.0), SC.motion_consistency.window)
+    motion.step(reading(0.0, x_p=0.012), SC.motion_consistency.persistence)
+    assert motion.sup.trips[-1].detail == "motion_consistency: x_p against the integral of v_p differs by +12.00 mm"
+    limit = _held_at(0.0)
+    s = reading(p_a=150.05005 * BAR, p_b=100.05005 * BAR, p_s=250.05005 * BAR, x_p=1.01 * SC.position.upper)
+    limit.step(s)
+    force = CONFIG.area_a * (s.p_a - CONFIG.alpha * s.p_b)
+    assert f"{force / 1e3:.2f}" == "37.71"
+    assert limit.sup.trips[-1].detail == ("position_upper at F = 37.71 kN, x_p = 323.2 mm, v_p = 0.000 m/s, "
+                                          "p_A = 150.1, p_B = 100.1, p_S = 250.1 bar, x_v = 0.000")
+    low = Logged(enable=True, hold=True, hydraulic_request="high")
+    low.step(reading(p_s=200.05005 * BAR), 2)
+    assert "firmware: refused enable: supply_not_at_pressure (p_S = 200.1 bar)" in low.said
+
+
+def test_with_the_loop_open_the_setpoint_and_the_programs_reference_are_zero():
+    fresh = Supervisor(QUIET, RAILS)
+    fresh.on_sample(at_rail("p_a"), 0.0)  # INIT: no setpoint computed yet
+    assert (fresh.f_ref, fresh.f_program, fresh.f_program_rate) == (0.0, 0.0, 0.0)
+    rig = _held_at(12e3)
+    assert rig.sup.f_ref == pytest.approx(12e3, rel=1e-3)
+    rig.request(enable=False)
+    rig.step(reading(12e3))
+    assert rig.state == S.DISABLED
+    assert (rig.sup.f_ref, rig.sup.f_program, rig.sup.f_program_rate) == (0.0, 0.0, 0.0)
+
+
+def test_a_load_cell_drop_with_the_loop_open_is_no_specimen_break():
+    """The operator unloads a specimen by hand with the actuator disabled."""
+    rig = Rig(hydraulic_request="high")
+    rig.step(reading(60e3), 5)
+    rig.step(reading(10e3), 5)
+    assert (rig.state, rig.sup.first_out, rig.sup.present) == (S.DISABLED, FaultCode.NONE, 0)
+
+
+def test_power_on_with_load_cell_feedback_requested_needs_the_load_cell():
+    rig = Rig(law="pi", feedback="cell")
+    rig.step(reading())
+    rig.request(hydraulic_request="high")
+    rig.step(at_rail("f_cell"))
+    assert rig.sup.power == PowerLevel.OFF and rig.sup.refused == (Request.POWER_ON, RefusalReason.FEEDBACK_INVALID)
+
+
+def test_the_stop_taper_rate_scales_with_the_configured_taper_time():
+    taper = 0.5
+    config = QUIET.with_changes(safety=replace(QUIET.safety, stop_taper_s=taper))
+    rates = []
+
+    class Recording(FakeLaw):
+        def step(self, s, f_ref, rate):
+            rates.append(rate)
+            return super().step(s, f_ref, rate)
+
+    start = 20e3
+    rig = Logged(config, enable=True, hold=True, hydraulic_request="high")
+    rig.step(reading(start), 3)
+    rig.sup.controller = Recording(rig.sup.controller)
+    rig.sup.fault(FaultCode.BENCH_PC_TIMEOUT, "silent", rig.now, action=TripAction.STOP)
+    n = round(taper / DT)
+    rig.step(reading(start), n // 2 + 1)
+    assert rates[n // 2 - 1] == pytest.approx(-start * math.pi / (2 * taper), rel=1e-3)
