@@ -151,11 +151,13 @@ def _run_processes(scenario: Scenario, spec: BusSpec, mode: str, supply: float, 
             if firmware.proc.returncode != 0:
                 raise ChildDied(firmware)
             # The firmware's last frame is its 'stopped' status: once the recorder has it, it has
-            # every frame before it too (one bus, one order).
+            # every frame before it too (one bus, one order). The bench PC's recorder ends at the
+            # same frame and closes its file: from now on its exit (with status 0) is expected.
+            if recorder_child is not None:
+                recorder_child.expected_exit = True
             _wait_for(lambda: recorder.status is not None and recorder.status.state == "stopped",
                       children, timeout=20.0, what="the recorder to see the firmware's last frame")
-            if recorder_child is not None:  # it ends at the same frame and closes its file
-                recorder_child.expected_exit = True
+            if recorder_child is not None:
                 try:  # a listener may be behind by its backlog (an emulated VM: tens of seconds)
                     children.wait(recorder_child, timeout=30.0 + n_samples * 0.05)
                 except TimeoutError as exc:
