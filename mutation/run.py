@@ -68,11 +68,15 @@ def module_name(path: str) -> str:
     return path[:-3].replace("/", ".")
 
 
-def prepare_workdir(workdir: Path, config: dict, modules: list[str], tests: tuple[str, ...]) -> None:
-    """A fresh copy of the project and the mutmut configuration of this group."""
-    if workdir.exists():
+def prepare_workdir(workdir: Path, config: dict, modules: list[str], tests: tuple[str, ...], *,
+                    keep: bool = False) -> None:
+    """A fresh copy of the project and the mutmut configuration of this group. ``keep``: the copy
+    is refreshed over the last run's directory, whose mutants/ (mutmut's results) stay: mutmut
+    then mutates again the functions whose code changed (a changed file's mtime is newer than its
+    mutants) and runs only their mutants."""
+    if workdir.exists() and not keep:
         shutil.rmtree(workdir)
-    workdir.mkdir(parents=True)
+    workdir.mkdir(parents=True, exist_ok=True)
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc", ".hypothesis", ".pytest_cache")
     skipped = set(config["defaults"].get("not_copied", []))
     copied = []
@@ -80,6 +84,8 @@ def prepare_workdir(workdir: Path, config: dict, modules: list[str], tests: tupl
         if source.name in skipped:
             continue
         if source.is_dir():
+            if (workdir / source.name).exists():
+                shutil.rmtree(workdir / source.name)
             shutil.copytree(source, workdir / source.name, ignore=ignore, symlinks=True)
         else:
             shutil.copy2(source, workdir / source.name)
@@ -177,6 +183,7 @@ class ModuleScore:
     path: str
     group: str
     seconds: float = 0.0  # wall time of the module's group (its modules share one mutmut run)
+    ran: bool = True  # False: no results of a run in its work directory (--score-only of a module not run)
     total: int = 0
     killed: int = 0
     equivalent: int = 0
@@ -199,7 +206,8 @@ def score(config: dict, groups: dict, workdirs: dict[str, Path], seconds: dict[s
     for group, (_, modules) in groups.items():
         workdir = workdirs[group]
         for path, codes in read_results(workdir, modules).items():
-            s = ModuleScore(path, group, seconds.get(group, 0.0))
+            s = ModuleScore(path, group, seconds.get(group, 0.0),
+                            ran=(workdir / "mutants" / (path + ".meta")).exists())
             for name, code in sorted(codes.items(), key=lambda kv: mutant_order(kv[0])):
                 s.total += 1
                 status = status_of(code)
@@ -215,7 +223,7 @@ def score(config: dict, groups: dict, workdirs: dict[str, Path], seconds: dict[s
                     continue
                 s.survivors.append((name, status, fp, in_safety_path(config, path, name)))
             scores.append(s)
-    mutated = [module_name(m) + "." for _, mods in groups.values() for m in mods]
+    mutated = [module_name(s.path) + "." for s in scores if s.ran]  # a module not run has no stale lines
     stale = [line for fp, line in accepted.items() if fp not in used
              and any(line.split()[1].startswith(prefix) for prefix in mutated if len(line.split()) > 1)]
     return scores, diffs, stale
@@ -230,6 +238,9 @@ def goals(config: dict, scores: list[ModuleScore]) -> list[str]:
     """The goals that do not hold, as sentences."""
     failures = []
     for s in scores:
+        if not s.ran:
+            failures.append(f"{s.path}: not run (no results in mutation/.work/{s.group})")
+            continue
         if s.total == 0:
             failures.append(f"{s.path}: no mutant was generated")
         safety = [x for x in s.survivors if x[3]]
@@ -249,6 +260,9 @@ def report(config: dict, groups: dict, scores: list[ModuleScore], diffs: dict, s
     width = max([len(s.path) for s in scores] + [6])
     out.append(f"{'module':<{width}}  killed / counted   score  equivalent  survived  time (group)")
     for s in scores:
+        if not s.ran:
+            out.append(f"{s.path:<{width}}  not run")
+            continue
         out.append(f"{s.path:<{width}}  {s.killed:6d} / {s.counted:<7d} {100 * s.score:6.1f} %  {s.equivalent:10d}"
                    f"  {len(s.survivors):8d}  {s.seconds / 60:5.1f} min ({s.group})")
     killed, counted = sum(s.killed for s in scores), sum(s.counted for s in scores)
@@ -339,13 +353,17 @@ def main(argv: list[str] | None = None) -> int:
             shutil.rmtree(workdir / "tests")
             shutil.copytree(ROOT / "tests", workdir / "tests",
                             ignore=shutil.ignore_patterns("__pycache__", ".hypothesis"))
+            # which test executes which function: recorded again (mutmut records it only for new
+            # tests; a changed test may reach a function it did not reach before)
+            (workdir / "mutants" / "mutmut-stats.json").unlink(missing_ok=True)
             before = float((workdir / "seconds").read_text()) if (workdir / "seconds").exists() else 0.0
             if not names:
                 seconds[group] = before
                 continue
         elif not args.keep or not (workdir / "setup.cfg").exists():
             prepare_workdir(workdir, config, group_modules, tests)
-        else:  # --keep: the time of the runs before counts too
+        else:  # --keep: the copy refreshed, the results of unchanged functions kept; their time counts too
+            prepare_workdir(workdir, config, group_modules, tests, keep=True)
             before = float((workdir / "seconds").read_text()) if (workdir / "seconds").exists() else 0.0
         print(f"mutation [{group}]: mutmut over {', '.join(group_modules)} against "
               f"{len(tests)} test file(s), {args.max_children} worker(s)"
