@@ -333,7 +333,7 @@ class FirmwareFrames:
         if self.samples % STATUS_EVERY_SAMPLES == 0 or self.sup.machine.state != self._state_sent:
             out += self._statuses(now)
         if self.samples % SLOW_EVERY_SAMPLES == 0:
-            out += self._slow(now)
+            out += self._slow()
         return out
 
     # -- time ----------------------------------------------------------------------------------------
@@ -351,7 +351,7 @@ class FirmwareFrames:
             self._last_bench_time = now  # one trip per silence
             out += self._statuses(now)
         if now - self._last_status_time >= IDLE_STATUS_S:
-            out += self._statuses(now) + self._slow(now)
+            out += self._statuses(now) + self._slow()
         return out
 
     def answered(self, processing_s: float, now: float) -> list[can.Message]:
@@ -439,7 +439,7 @@ class FirmwareFrames:
             active_detectors=sup.present & 0xFFFFFFFF, invalid_sensors=sup.invalid & 0xFF)
         return [self._encode(controller), self._encode(supervisor)]
 
-    def _slow(self, now: float) -> list[can.Message]:
+    def _slow(self) -> list[can.Message]:
         t = self.timing
         timing = LoopTiming(median_us=min(4095, round(t.quantile(0.5) * 1e6)),
                             p99_us=min(4095, round(t.quantile(0.99) * 1e6)),
@@ -480,8 +480,6 @@ class FirmwareFrames:
             return self.codec.encode(value)
         except EncodeError as exc:  # refused by the DBC's strict encoding: never a wrong value
             print(f"firmware: cannot encode {type(value).__name__}: {exc}", file=self.log)
-            if isinstance(value, ValveCommand):
-                return self.codec.encode(ValveCommand(u_v=0.0, enable=False, sample_index=value.sample_index))
             raise
 
     def _command_frames(self, command: ValveCommand) -> list[can.Message]:

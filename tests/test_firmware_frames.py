@@ -16,6 +16,7 @@ import signal
 import threading
 import time
 from dataclasses import replace
+from types import SimpleNamespace
 
 import can
 import numpy as np
@@ -23,11 +24,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dbc import BenchCodec, BenchCommand, BenchReference, ControllerStatus, SensorHydraulic, ValveCommand
+from dbc import BenchCodec, BenchCommand, BenchReference, ControllerStatus, EncodeError, SensorHydraulic, ValveCommand
 from dbc import e2e_protection as e2e
 from dbc.database import load_database
 from dbc.frames import AmplitudeControl, HydraulicCommand, LawAdaptation, LoopTiming, ProgramStatus, SupervisorStatus
-from dbc.vocabulary import BenchState, FaultCode, TripAction
+from dbc.vocabulary import BenchState, FaultCode, ProgramState, TripAction
 from firmware_py.controller_config import KvAdaptation
 from firmware_py.frame_io import FRAME_BUCKETS, FirmwareFrames
 from firmware_py.program import ProgramLibrary, default_library
@@ -1069,3 +1070,328 @@ def test_a_reset_from_the_bench_pc_is_decided_at_the_time_of_its_frame():
     link.run(range(20, 30))  # the stream is back: the cause is gone
     link.bench_pc(30 * DT, replace(link.command, enable=False, reset_fault=True))
     assert link.fw.state == S.DISABLED and link.sup.machine.history[-1][0] == 30 * DT
+
+
+# --- issue 13: the frame handler's survivors, pinned (logs, fault texts, counts, status fields) ----------
+
+def _log_lines(link_or_fw, prefix: str) -> list[str]:
+    fw = getattr(link_or_fw, "fw", link_or_fw)
+    return [line for line in fw.log.getvalue().splitlines() if line.startswith(prefix)]
+
+
+def test_the_mode_error_names_the_mode_given():
+    with pytest.raises(ValueError, match=r"^mode must be 'realtime' or 'lockstep', got 'fast'$"):
+        FirmwareFrames(QUIET, mode="fast", log=io.StringIO())
+
+
+def test_dropped_frames_are_logged_the_first_20_then_every_1000th():
+    fw = FirmwareFrames(QUIET, log=io.StringIO(), codec=codec())
+    unknown = can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False)
+    lines = {}
+    for n in range(1, 1001):
+        assert fw.on_message(unknown, 0.0) == []
+        lines[n] = len(_log_lines(fw, "firmware: dropped a frame"))
+    assert (lines[19], lines[20], lines[21], lines[999], lines[1000]) == (19, 20, 20, 20, 21)
+    logged = _log_lines(fw, "firmware: dropped a frame")
+    assert logged[0] == ("firmware: dropped a frame (1 so far): frame 0x7FF: identifier check failed: "
+                         "identifier not in the DBC")
+    assert logged[19].startswith("firmware: dropped a frame (20 so far): ")
+    assert logged[20] == ("firmware: dropped a frame (1000 so far): frame 0x7FF: identifier check failed: "
+                          "identifier not in the DBC")
+    assert (fw.stats["unknown_frames"], fw.stats["frame_errors"]) == (1000, 1000)
+
+
+def test_a_range_trip_names_the_reading_and_its_range_in_the_trip_record():
+    link = running()
+    link.deliver([_beyond_range(link.frames(20)[0], "PressureA", 0xFFFF)], 20 * DT)
+    assert link.sup.trips[-1].detail == ("frame SensorHydraulic: signal range check failed: PressureA = 650.35 "
+                                         "is outside the DBC range [-5, 400]")
+
+
+@pytest.mark.parametrize("u_v, why", [(float("nan"), "u_v = nan is not a finite number"),
+                                      (2.0, "u_v = 2.0 (20.0 V) is outside the DBC range [-10, 10] V")],
+                         ids=["NaN", "2.0"])
+def test_a_command_the_encoder_refuses_goes_out_as_valve_0_disabled_echoing_its_index(u_v, why):
+    """A supervisor whose command the DBC's strict encoding refuses (forced in: the real one
+    guards u_v): the frame sent is u_v = 0 with the driver off, still answering its sample."""
+    link = running()
+    real = link.sup.on_sample
+    link.sup.on_sample = lambda s, now: replace(real(s, now), u_v=u_v)
+    assert valve(link.sample(20)) == [ValveCommand(u_v=0.0, enable=False, sample_index=20)]
+    assert _log_lines(link, "firmware: cannot encode") == [f"firmware: cannot encode ValveCommand: cannot encode "
+                                                           f"ValveCommand.ValveVoltage: {why}"]
+
+
+def test_a_status_value_the_encoder_refuses_is_logged_then_raised():
+    """No status frame with a wrong value: the encoding error is logged (the frame's type and why)
+    and raised (the node then ends in the safe state)."""
+    fw = FirmwareFrames(QUIET, log=io.StringIO(), codec=codec())
+    fw.sup.amplitude = SimpleNamespace(mode="peak_valley", g=10.0, d=0.0, phase=0.0)  # gain beyond 6.5535
+    with pytest.raises(EncodeError):
+        fw.on_timer(0.0)
+    assert _log_lines(fw, "firmware: cannot encode") == [
+        "firmware: cannot encode AmplitudeControl: cannot encode AmplitudeControl.AmplitudeGain: amplitude_gain = "
+        "10.0 (10.0) is outside the DBC range [0, 6.5535]"]
+
+
+def test_amplitude_control_carries_gain_mean_correction_clipped_at_150_kn_and_phase_lead():
+    fw = FirmwareFrames(QUIET, log=io.StringIO(), codec=codec())
+    rx = codec()
+    sent = []
+    for t, d in ((0.0, 200e3), (0.1, -200e3), (0.2, 12.5e3)):
+        fw.sup.amplitude = SimpleNamespace(mode="amplitude_phase", g=1.25, d=d, phase=0.5)
+        sent += of(AmplitudeControl, [rx.decode(m, check_counter=False) for m in fw.on_timer(t)])
+    assert [(a.mode, a.amplitude_gain, a.mean_correction) for a in sent] == [
+        ("amplitude_phase", 1.25, 150e3), ("amplitude_phase", 1.25, -150e3), ("amplitude_phase", 1.25, 12.5e3)]
+    assert all(a.phase_lead == pytest.approx(0.5, abs=1e-4) for a in sent)  # 0.01 deg steps
+
+
+@pytest.mark.parametrize("cycles, expected", [(7, 7), ((1 << 24) + 5, (1 << 24) - 1)], ids=["7", "saturated"])
+def test_program_status_carries_the_runner_cycles_saturating_at_24_bits(cycles, expected):
+    fw = FirmwareFrames(QUIET, log=io.StringIO(), codec=codec())
+    fw.sup.runner = SimpleNamespace(state=ProgramState.RUNNING, cycles=cycles, time_left_s=12.4)
+    fw.sup.program_id = 11
+    out = of(ProgramStatus, [codec().decode(m, check_counter=False) for m in fw.on_timer(0.0)])
+    assert out == [ProgramStatus(state="running", program_id=11, cycles=expected, time_left_s=12)]
+
+
+def test_controller_status_clips_the_error_at_300_kn_and_the_reference_at_150_kn():
+    """Lockstep, the loop closed, idle statuses 0.1 s after the last: a reference and a force
+    beyond the DBC's ranges (forced in) show as the range's ends."""
+    link = running("lockstep")
+    sent = []
+    for t, f_ref, force in ((19 * DT + 0.1005, 400e3, -100e3), (19 * DT + 0.201, -400e3, 100e3),
+                            (19 * DT + 0.302, 120e3, -100e3)):
+        link.sup.f_ref, link.sup.last_force = f_ref, force
+        sent += of(ControllerStatus, link.decode(link.fw.on_timer(t)))
+    assert [(s.state, s.error, s.f_ref) for s in sent] == [("active", 300e3, 150e3), ("active", -300e3, -150e3),
+                                                          ("active", 220e3, 120e3)]
+
+
+def test_controller_status_branch_is_the_laws_while_closed_and_0_once_open():
+    """comp1 (spool switching) on the sine: the supply branch, +1; after a sensor timeout (the loop
+    open, the last output still the law's) Saturated and Branch are 0."""
+    link = Link(law="comp1")
+    sent = {k: link.sample(k) for k in range(100)}
+    status = of(ControllerStatus, sent[99])[0]
+    assert (status.state, status.branch) == ("active", 1) and link.sup.last_output.branch == 1
+    out = link.decode(link.fw.on_timer(99 * DT + 3.1 * DT))
+    status = of(ControllerStatus, out)[0]
+    assert (status.state, status.saturated, status.branch, status.error) == ("fault_disabled", False, 0, 0.0)
+
+
+def test_supervisor_status_says_when_the_soft_limit_tapers_the_command():
+    """The piston at 0.29 m, inside the 0.3 m envelope's 0.04 m zone: the sine's commands towards
+    the near end are tapered from sample 59 on (SoftLimitActive in the statuses of 59, 69, 79)."""
+    link = Link(readings=lambda k: replace(sine(k), x_p=0.29))
+    active = {}
+    for k in range(80):
+        out = of(SupervisorStatus, link.sample(k))
+        if out:
+            active[k] = out[0].soft_limit_active
+    assert active == {0: False, 9: False, 19: False, 29: False, 39: False, 49: False, 59: True, 69: True, 79: True}
+
+
+def test_a_bench_command_that_changes_only_the_refusal_is_answered_with_statuses():
+    fw = FirmwareFrames(QUIET, log=io.StringIO(), codec=codec())
+    pc, rx = codec(), codec()
+    fw.on_timer(0.0)  # the idle statuses: init, nothing refused
+    assert fw.on_message(pc.encode(BenchCommand(enable=False, law="pi")), 0.01) == []
+    answer = fw.on_message(pc.encode(BenchCommand(enable=True, law="pi")), 0.02)
+    out = [rx.decode(m, check_counter=False) for m in answer]
+    assert [type(f) for f in out] == [ControllerStatus, SupervisorStatus]
+    assert (out[0].state, out[1].refused_request, out[1].refusal_reason) == ("init", "enable", "not_ready")
+
+
+def test_deferred_a_bench_command_before_the_follow_up_sends_the_changed_state():
+    """Sample 20 opens the loop (Enable low), its follow-up not yet sent: a BenchCommand then is
+    answered with the statuses of the new state (nothing else changed)."""
+    link = Link(readings=at_rest)
+    link.fw.defer_follow_up = True
+    link.bench_pc(0.0)
+    for k in range(20):
+        link.sample(k)
+        link.fw.follow_up(k * DT)
+    link.command = replace(link.command, enable=False)
+    assert link.bench_pc(19.5 * DT) == []
+    assert link.sample(20) == [ValveCommand(u_v=0.0, enable=False, sample_index=20)]  # the command alone
+    assert link.fw.state == S.DISABLED
+    out = link.bench_pc(20.5 * DT)
+    assert [(type(f), getattr(f, "state", None)) for f in out] == [(ControllerStatus, "disabled"),
+                                                                  (SupervisorStatus, None)]
+
+
+def test_each_repeat_of_the_last_sample_counts_and_ends_its_sample():
+    link = running()
+    link.sample(20)
+    for n in (1, 2):
+        again = _stamped(link.frames(20), 4.0 + n)  # re-published
+        assert valve(link.sample(20, again))[0].sample_index == 20
+        assert link.fw.stats["repeats"] == n and link.fw.sample_started_at is None
+
+
+def test_lockstep_old_samples_in_the_window_are_stale_counted_and_say_sample_sequence_after_an_outage():
+    """Last sample 19. Samples 65300 and 65301 are 20 and 21 mod 256 (in the window) but 255 and
+    254 behind: two stale samples, not answered. Then a stray far frame and an outage of 100: the
+    resumed sample 120 trips, naming the gap, at its time, with sample_sequence (the stale samples
+    are out of sequence; the far frames themselves are not)."""
+    link = running("lockstep")
+    stray = codec().encode_sensors(transducer_sample(70, reading()))[0]
+    assert link.deliver([stray], 19 * DT) == []
+    for n, k in enumerate((65300, 65301), 1):
+        assert valve(link.sample(k, _stamped(link.frames(k), 3.0))) == []
+        assert link.fw.stats["stale_samples"] == n and link.fw.sample_started_at is None
+    assert (link.fw.samples, link.fw.state) == (20, S.ACTIVE)
+    for k in range(20, 120):
+        link.frames(k)
+    assert valve(link.sample(120)) == [ValveCommand(u_v=0.0, enable=False, sample_index=120)]
+    assert (link.fw.state, link.sup.first_out) == (S.FAULT_DISABLED, FaultCode.SAMPLE_SEQUENCE)
+    assert link.sup.trips[-1].detail == "100 sensor samples missing before sample 120"
+    assert link.sup.machine.history[-1][0] == 120 * DT
+    assert (link.fw.stats["stale_samples"], link.fw.stats["resyncs"]) == (2, 1)
+
+
+def test_a_detector_trip_in_a_sample_is_at_that_sample_time():
+    link = running()
+    link.sample(20, _frames_with(link, 20, x_p=SC.position.upper + 1e-3))
+    assert link.sup.first_out == FaultCode.POSITION_UPPER
+    assert link.sup.machine.history[-1][0] == 20 * DT
+
+
+def test_incomplete_samples_are_logged_the_first_20_and_end_their_sample():
+    """Every other sample's SensorHydraulic lost from sample 20 on: each of those samples is
+    dropped at its SensorForce (the one after it is complete)."""
+    link = running()
+    for n in range(1, 22):
+        k = 18 + 2 * n
+        hydraulic, motion, force = _stamped(link.frames(k), 5.0)
+        assert link.deliver([motion, force], k * DT) == []
+        assert link.fw.sample_started_at is None
+        assert link.fw.stats["incomplete_samples"] == n
+        assert len(_log_lines(link, "firmware: dropped a sample")) == min(n, 20)
+        assert valve(link.sample(k + 1))[0].sample_index == k + 1
+    assert _log_lines(link, "firmware: dropped a sample")[0] == (
+        "firmware: dropped a sample: frame SensorForce: sample assembly check failed: sample 20: no SensorHydraulic")
+
+
+def test_lockstep_resyncs_are_logged_the_first_20():
+    link = running("lockstep")
+    for n in range(1, 22):
+        k = 19 + 20 * n  # 19 ahead of the expected sample each time: far frames, then a resync
+        assert valve(link.sample(k))[0].sample_index == k
+        assert link.fw.stats["resyncs"] == n
+        assert len(_log_lines(link, "firmware: the sensor stream resumed")) == min(n, 20)
+    assert _log_lines(link, "firmware: the sensor stream resumed")[:2] == [
+        "firmware: the sensor stream resumed at sample 39 after sample 19",
+        "firmware: the sensor stream resumed at sample 59 after sample 39"]
+
+
+def test_the_fast_counter_check_reads_the_counter_nibble_only():
+    """Samples 0-14 (alive counters 0-14), then sample 15 and three frames of each kind lost: the
+    frames of sample 16 carry counter 4, five after 14 (4 lost, 2 tolerated): all three refused.
+    Byte 1's high nibble is the index's low nibble (0 for sample 16); the counter is the low one."""
+    link = Link()
+    link.run(range(15))
+    link.frames(15)
+    for _ in range(3):
+        link.frames(16)
+    frames = link.frames(16)
+    assert [m.data[1] & 0x0F for m in frames] == [4, 4, 4] and frames[0].data[1] >> 4 == 0
+    accepted = link.fw.stats["accepted"]
+    assert valve(link.sample(16, frames)) == []
+    assert (link.fw.stats["counter_errors"], link.fw.stats["accepted"]) == (3, accepted)
+
+
+def test_sensor_frames_the_fast_decoder_refuses_take_the_full_decode():
+    """A message whose data is bytes (not python-can's bytearray): the generated decoder refuses
+    it, the full decode takes it; the sample is answered as from the usual frames."""
+    link, twin = running(), running()
+    frames = link.frames(20)
+    for m in frames:
+        m.data = bytes(m.data)
+        assert link.fw.codec.values_decoder(type(link.rx.decode(m, check_counter=False)))(m) is None
+    assert valve(link.sample(20, frames)) == valve(twin.sample(20))
+    assert link.fw.stats == twin.fw.stats
+
+
+@pytest.mark.parametrize("delta, answered, resyncs, stale", [
+    (21845, True, 1, 0), (21846, True, 1, 0), (32767, True, 1, 0), (32768, True, 0, 0), (32769, False, 0, 1)])
+def test_a_sample_index_up_to_half_the_16_bit_range_ahead_is_ahead_beyond_it_behind(delta, answered, resyncs, stale):
+    """Last sample 19; sample 19 + delta (mod 65536) arrives: up to 32768 ahead it is the stream
+    going on (answered, far frames resync), 32769 ahead is 32767 behind (stale)."""
+    link = running("lockstep")
+    k = (19 + delta) % 65536
+    out = valve(link.sample(k))
+    assert out == ([ValveCommand(u_v=0.0, enable=False, sample_index=k)] if answered else [])
+    assert (link.fw.stats["resyncs"], link.fw.stats["stale_samples"]) == (resyncs, stale)
+    assert link.fw.last_index == (19 + delta if answered else 19)
+
+
+def test_the_loop_overrun_trip_says_how_many_answers_were_late_and_the_deadline():
+    """The deadline in ms to 0.01 ms: 0.9049 ms shows as 0.90."""
+    config = QUIET.with_changes(safety=replace(SC, loop_health=replace(SC.loop_health, deadline_fraction=0.9049)))
+    link = running(config=config)
+    n = SC.loop_health.late_in_a_row
+    out = _answers(link, [True] * n)  # 1.05 x 0.9 ms: later than 0.9049 ms
+    assert safe(out) and link.sup.first_out == FaultCode.LOOP_OVERRUN
+    assert link.sup.trips[-1].detail == f"{n} answers in a row later than 0.90 ms"
+
+
+def test_the_timeout_trips_say_how_long_the_silence_was():
+    link = running()
+    link.fw.on_timer(19 * DT + 3.1 * DT)
+    assert link.sup.trips[-1].detail == "no valid sensor sample for 0.003 s"
+    bench = Link("lockstep", heartbeat=False)
+    bench.bench_pc(0.0)
+    for k in range(25):  # samples 0.25 s apart, the bench PC's last valid frame at 1 s
+        if k == 4:
+            bench.bench_pc(1.0)
+        bench.deliver(bench.frames(k), 0.25 * k)
+    bench.fw.on_timer(6.2)
+    assert bench.sup.first_out == FaultCode.BENCH_PC_TIMEOUT
+    assert bench.sup.trips[-1].detail == "no valid BenchCommand for 5.200 s"
+    assert bench.sup.machine.history[-1][0] == 6.2
+
+
+def test_lockstep_a_conflict_after_a_stray_frame_then_an_outage_says_sample_sequence():
+    """A stray far frame, then sample 20's SensorHydraulic twice (a conflict; the rest of sample 20
+    lost), then an outage of 100: the conflict was out of sequence (the stray frame was not)."""
+    link = running("lockstep")
+    assert link.deliver([codec().encode_sensors(transducer_sample(70, reading()))[0]], 19 * DT) == []
+    hydraulic, motion, force = link.frames(20)
+    assert link.deliver([hydraulic, hydraulic], 20 * DT) == []
+    for k in range(21, 120):
+        link.frames(k)
+    assert valve(link.sample(120)) == [ValveCommand(u_v=0.0, enable=False, sample_index=120)]
+    assert (link.fw.state, link.sup.first_out) == (S.FAULT_DISABLED, FaultCode.SAMPLE_SEQUENCE)
+    assert (link.fw.stats["conflicts"], link.fw.stats["stale_frames"], link.fw.stats["resyncs"]) == (1, 4, 1)
+
+
+def test_lockstep_a_conflicted_sample_completed_after_a_stray_frame_then_an_outage_says_sample_sequence():
+    """As above, but the rest of sample 20 arrives: the conflicted sample is refused when it
+    completes, and that refusal counts as out of sequence too, also after the stray frame."""
+    link = running("lockstep")
+    assert link.deliver([codec().encode_sensors(transducer_sample(70, reading()))[0]], 19 * DT) == []
+    hydraulic, motion, force = link.frames(20)
+    assert link.deliver([hydraulic, hydraulic, motion, force], 20 * DT) == []
+    for k in range(21, 120):
+        link.frames(k)
+    assert valve(link.sample(120)) == [ValveCommand(u_v=0.0, enable=False, sample_index=120)]
+    assert (link.fw.state, link.sup.first_out) == (S.FAULT_DISABLED, FaultCode.SAMPLE_SEQUENCE)
+    assert (link.fw.stats["conflicts"], link.fw.stats["incomplete_samples"]) == (1, 1)
+
+
+def test_counter_errors_are_logged_with_what_the_check_found():
+    """Sample 20's SensorForce delivered twice (alive counter 20 mod 15 = 5), then the same
+    BenchCommand frame twice (counter 2: the third the bench PC sent)."""
+    link = running()
+    frames = link.frames(20)
+    assert valve(link.deliver(frames + frames[2:], 20 * DT))[0].sample_index == 20
+    bench = link.pc.encode(link.command)
+    link.deliver([bench, bench], 20 * DT)
+    assert (link.fw.stats["counter_errors"], link.fw.stats["bench_errors"]) == (2, 1)
+    assert _log_lines(link, "firmware: dropped a frame") == [
+        "firmware: dropped a frame (1 so far): frame SensorForce: E2E counter check failed: counter 5 repeated "
+        "(a repeated or stuck frame)",
+        "firmware: dropped a frame (2 so far): frame BenchCommand: E2E counter check failed: counter 2 repeated "
+        "(a repeated or stuck frame)"]
