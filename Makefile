@@ -77,8 +77,9 @@ test-vcan: $(STAMP)
 
 # Mutation testing of the modules that decide what reaches the valve (mutation/README.md): a score
 # per module and the surviving mutants, written to mutation/REPORT.txt. Not part of `make test`.
-# MODULES="firmware_py/supervisor.py ..." mutates those instead of mutation/config.toml's list (the
-# report is then printed only). Work directories: mutation/.work (not committed).
+# MODULES="firmware_py/supervisor.py ..." mutates only those; their results replace theirs in
+# mutation/RESULTS.json (each module's last result), and REPORT.txt is made again from it for every
+# module of mutation/config.toml. Work directories: mutation/.work (not committed).
 .PHONY: mutation
 MUTATION_STAMP := $(VENV)/.installed-mutation-from-pyproject
 $(MUTATION_STAMP): pyproject.toml $(STAMP)
@@ -86,7 +87,12 @@ $(MUTATION_STAMP): pyproject.toml $(STAMP)
 	@touch $@
 
 mutation: $(MUTATION_STAMP)
-	$(PY) mutation/run.py $(if $(MODULES),--modules $(MODULES),--report mutation/REPORT.txt)
+ifdef MODULES
+	$(PY) mutation/run.py --modules $(MODULES) || [ $$? -eq 1 ]
+	$(PY) mutation/run.py --score-only --report mutation/REPORT.txt
+else
+	$(PY) mutation/run.py --report mutation/REPORT.txt
+endif
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache .hypothesis

@@ -35,6 +35,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 CONFIG = HERE / "config.toml"
 EQUIVALENT = HERE / "EQUIVALENT.txt"
+LEDGER = HERE / "RESULTS.json"  # the last result of every module, committed (see ledger_entry)
 
 KILLED = "killed"  # a test failed, or the mutant timed out (it hung: detected)
 SURVIVED = "survived"
@@ -178,12 +179,32 @@ def in_safety_path(config: dict, path: str, name: str) -> bool:
     return False
 
 
+def source_digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:16] if path.is_file() else ""
+
+
+def load_ledger() -> dict[str, dict]:
+    """{module path: its last result} of mutation/RESULTS.json ({} when there is none)."""
+    return json.loads(LEDGER.read_text()) if LEDGER.exists() else {}
+
+
+def ledger_entry(s: "ModuleScore", diffs: dict, digest: str, when: str) -> dict:
+    """A module's result as the ledger keeps it: the counts, the surviving mutants (name, status,
+    fingerprint, changed lines: one that EQUIVALENT.txt lists later counts as equivalent then), and
+    the digest of the source the mutants were made from (a module changed since is stale)."""
+    return {"source_sha256": digest, "measured": when, "group": s.group, "seconds": round(s.seconds, 1),
+            "total": s.total, "killed": s.killed, "equivalent": s.equivalent,
+            "survivors": [[name, status, fp, changed_lines(diffs[name])] for name, status, fp, _ in s.survivors]}
+
+
 @dataclass
 class ModuleScore:
     path: str
     group: str
     seconds: float = 0.0  # wall time of the module's group (its modules share one mutmut run)
-    ran: bool = True  # False: no results of a run in its work directory (--score-only of a module not run)
+    ran: bool = True  # False: no results, neither in its work directory nor in the ledger
+    measured: str = ""  # when its mutants last ran (UTC)
+    stale: bool = False  # the module's source is not the one its results were measured on
     total: int = 0
     killed: int = 0
     equivalent: int = 0
@@ -198,32 +219,60 @@ class ModuleScore:
         return self.killed / self.counted if self.counted else 1.0
 
 
-def score(config: dict, groups: dict, workdirs: dict[str, Path], seconds: dict[str, float]):
-    """(scores per module, diffs of the survivors and equivalents, stale EQUIVALENT.txt lines)."""
+def classify(config: dict, s: ModuleScore, name: str, status: str, fp: str, accepted: dict, used: set) -> None:
+    if fp in accepted:
+        s.equivalent += 1
+        used.add(fp)
+    else:
+        s.survivors.append((name, status, fp, in_safety_path(config, s.path, name)))
+
+
+def score(config: dict, groups: dict, workdirs: dict[str, Path], seconds: dict[str, float],
+          ledger: dict[str, dict]):
+    """(scores per module, diffs of the survivors and equivalents, stale EQUIVALENT.txt lines).
+
+    A module's results come from its group's work directory when a run left them there, else from
+    the ledger (mutation/RESULTS.json, the last result of each module); either is marked stale when
+    the module's source differs from the one its mutants were made from. ``ledger`` is updated with
+    the results read from work directories."""
     accepted = load_equivalent()
     used: set[str] = set()
-    scores, diffs = [], {}
+    scores, diffs, mutated = [], {}, []
     for group, (_, modules) in groups.items():
         workdir = workdirs[group]
         for path, codes in read_results(workdir, modules).items():
-            s = ModuleScore(path, group, seconds.get(group, 0.0),
-                            ran=(workdir / "mutants" / (path + ".meta")).exists())
-            for name, code in sorted(codes.items(), key=lambda kv: mutant_order(kv[0])):
-                s.total += 1
-                status = status_of(code)
-                if status == KILLED:
-                    s.killed += 1
-                    continue
-                diff = mutant_diff(workdir, name, path)
-                fp = fingerprint(name, diff)
-                diffs[name] = diff
-                if fp in accepted:
-                    s.equivalent += 1
-                    used.add(fp)
-                    continue
-                s.survivors.append((name, status, fp, in_safety_path(config, path, name)))
+            s = ModuleScore(path, group, seconds.get(group, 0.0))
+            current = source_digest(ROOT / path)
+            if (workdir / "mutants" / (path + ".meta")).exists():
+                for name, code in sorted(codes.items(), key=lambda kv: mutant_order(kv[0])):
+                    s.total += 1
+                    status = status_of(code)
+                    if status == KILLED:
+                        s.killed += 1
+                        continue
+                    diff = mutant_diff(workdir, name, path)
+                    diffs[name] = diff
+                    classify(config, s, name, status, fingerprint(name, diff), accepted, used)
+                digest = source_digest(workdir / path)
+                mutated.append(module_name(path) + ".")
+                made = (workdir / "mutants" / (path + ".meta")).stat().st_mtime
+                s.measured = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(made))
+                if all(code is not None for code in codes.values()):  # not while a run is under way
+                    ledger[path] = ledger_entry(s, diffs, digest, s.measured)
+            elif path in ledger:
+                entry = ledger[path]
+                s.measured, s.seconds, digest = entry["measured"], entry["seconds"], entry["source_sha256"]
+                s.group = entry["group"]  # the group it ran in (its time is that group's)
+                s.total, s.killed, s.equivalent = entry["total"], entry["killed"], entry["equivalent"]
+                for name, status, fp, lines in entry["survivors"]:
+                    diffs[name] = "\n".join(lines)
+                    classify(config, s, name, status, fp, accepted, used)
+            else:
+                s.ran, digest = False, current
+            s.stale = digest != current
             scores.append(s)
-    mutated = [module_name(s.path) + "." for s in scores if s.ran]  # a module not run has no stale lines
+    # stale EQUIVALENT.txt lines only of modules scored from mutmut's results (the ledger keeps no
+    # names of the equivalent mutants; a module not run has none)
     stale = [line for fp, line in accepted.items() if fp not in used
              and any(line.split()[1].startswith(prefix) for prefix in mutated if len(line.split()) > 1)]
     return scores, diffs, stale
@@ -239,8 +288,10 @@ def goals(config: dict, scores: list[ModuleScore]) -> list[str]:
     failures = []
     for s in scores:
         if not s.ran:
-            failures.append(f"{s.path}: not run (no results in mutation/.work/{s.group})")
+            failures.append(f"{s.path}: not run (no results in mutation/.work/{s.group} nor in RESULTS.json)")
             continue
+        if s.stale:
+            failures.append(f"{s.path}: changed since its mutants were made: run it again")
         if s.total == 0:
             failures.append(f"{s.path}: no mutant was generated")
         safety = [x for x in s.survivors if x[3]]
@@ -256,15 +307,18 @@ def report(config: dict, groups: dict, scores: list[ModuleScore], diffs: dict, s
     out = ["Mutation testing (mutmut), `make mutation`: killed / mutants, the equivalent ones of",
            "mutation/EQUIVALENT.txt not counted; a timeout counts as killed, a mutant no test executes as",
            f"survived. Goals: safety paths 100 %, the rest >= {100 * config['rest_goal']:.0f} %. "
-           f"{max_children} worker(s) on {os.cpu_count()} cores.", ""]
+           f"{max_children} worker(s) on {os.cpu_count()} cores. measured: when the module's mutants last ran",
+           "(results from its work directory, else its last ones in mutation/RESULTS.json; STALE, a goal failure,",
+           "when the module's source is not the one they were made from).", ""]
     width = max([len(s.path) for s in scores] + [6])
-    out.append(f"{'module':<{width}}  killed / counted   score  equivalent  survived  time (group)")
+    out.append(f"{'module':<{width}}  killed / counted   score  equivalent  survived  time (group)  measured")
     for s in scores:
         if not s.ran:
             out.append(f"{s.path:<{width}}  not run")
             continue
+        measured = s.measured + (", STALE: the module changed since" if s.stale else "")
         out.append(f"{s.path:<{width}}  {s.killed:6d} / {s.counted:<7d} {100 * s.score:6.1f} %  {s.equivalent:10d}"
-                   f"  {len(s.survivors):8d}  {s.seconds / 60:5.1f} min ({s.group})")
+                   f"  {len(s.survivors):8d}  {s.seconds / 60:5.1f} min ({s.group})  {measured}")
     killed, counted = sum(s.killed for s in scores), sum(s.counted for s in scores)
     total_s = sum({s.group: s.seconds for s in scores}.values())
     out.append(f"{'all':<{width}}  {killed:6d} / {counted:<7d} {100 * killed / max(counted, 1):6.1f} %  "
@@ -376,7 +430,9 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         seconds[group] = time.monotonic() - start + before
         (workdir / "seconds").write_text(f"{seconds[group]:.1f}\n")
-    scores, diffs, stale = score(config, groups, workdirs, seconds)
+    ledger = load_ledger()
+    scores, diffs, stale = score(config, groups, workdirs, seconds, ledger)
+    LEDGER.write_text(json.dumps(dict(sorted(ledger.items())), indent=1, ensure_ascii=False) + "\n")
     text = report(config, groups, scores, diffs, stale, args.max_children)
     print(text, end="")
     if args.report:

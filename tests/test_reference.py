@@ -46,6 +46,13 @@ def test_sine_offset_and_cycles_end_and_hold():
     assert ref.value(5000) == (ref.value(2000)[0], 0.0)
 
 
+def test_a_sine_shorter_than_one_sample_holds_its_only_sample():
+    ref = _sine(offset=2e3, cycles=1e-4)  # 0.1 ms of a 1 Hz sine at 1 ms: one sample, k = 0
+    assert ref.length == 1
+    assert ref.value(0)[0] == pytest.approx(2e3)
+    assert ref.value(1) == ref.value(7) == (ref.value(0)[0], 0.0)
+
+
 def test_sine_ramp_in_starts_at_zero_amplitude_and_reaches_full():
     ref = _sine(ramp_in=0.5)
     assert ref.value(0) == (0.0, 0.0)
