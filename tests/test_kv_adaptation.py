@@ -159,6 +159,44 @@ def test_the_estimate_stays_in_its_bounds_and_moves_at_most_its_rate(steps, rati
         previous = law.kv_ratio
 
 
+def test_the_estimate_follows_the_forgetting_least_squares_fit_of_its_docstring():
+    """An oracle of the fit from the configuration alone (force_loop.py's docstring): forgetting
+    w = 1 - T_s / time, a prior of one time constant of samples at the gate flow min_flow k_vC
+    sqrt(p_S / 2) on the estimate held, theta <- sum(theta Q_ff^2) / sum(Q_ff Q_ref) clamped to
+    [ratio_min, ratio_max], moved at most rate T_s per step; the flows are the law's own outputs."""
+    adapt = KvAdaptation(enabled=True, time=0.2, rate=5.0, ratio_min=0.9, ratio_max=1.1)
+    config = CONFIG.with_changes(kv_adaptation=adapt)
+    law = ForceController(config)
+    assert law.kv_updated is False and law.kv_ratio == 1.0  # nothing fitted yet
+    f0 = feedback_force(_sample(), config)
+    law.reset(f_measured=f0)
+    w = 1.0 - config.dt / adapt.time
+    gate = adapt.min_flow * config.k_vc * math.sqrt(config.p_s / 2.0)
+    prior = gate * gate * adapt.time / config.dt
+    theta, num, den = 1.0, prior, prior
+    step_max = adapt.rate * config.dt
+    at_max = at_min = limited = 0
+    # the PI adds to Q_ff (estimate up, to its upper bound), then takes from it (down to the lower)
+    for k, offset in enumerate([-3000.0] * 120 + [4000.0] * 240):
+        out = law.step(_sample(), f0 + offset, 150e3)
+        assert out.kv_ratio == theta  # the estimate the compensator used
+        assert law.kv_updated
+        num = w * num + theta * out.q_ff * out.q_ff
+        den = w * den + out.q_ff * out.q_ref
+        assert den > 0.0
+        target = min(max(num / den, adapt.ratio_min), adapt.ratio_max)
+        move = min(max(target - theta, -step_max), step_max)
+        limited += abs(target - theta) > step_max
+        theta += move
+        assert law.kv_ratio == pytest.approx(theta, rel=1e-12), k
+        at_max += theta == pytest.approx(adapt.ratio_max, rel=1e-12)
+        at_min += theta == pytest.approx(adapt.ratio_min, rel=1e-12)
+    assert at_max > 10 and at_min > 10 and limited > 2  # the bounds and the rate limit were in play
+    pi = ForceController(config.with_changes(law="pi"))
+    pi.reset(f_measured=f0)
+    assert pi.step(_sample(), f0 + 1000.0).kv_ratio == 1.0  # only ff estimates k_v
+
+
 # -- configuration and command line -------------------------------------------------------------
 @pytest.mark.parametrize("old, new, key", [
     ('enabled = "off"', 'enabled = "yes"', "gains.ff.kv_adaptation.enabled"),
