@@ -349,6 +349,60 @@ def test_a_configuration_beyond_the_q_formats_is_refused_naming_the_key():
     assert info.value.key == "limits.velocity_m_s"
 
 
+def _refusal(config) -> str | None:
+    """The ConfigError text of building the fixed-point law from ``config`` (None: accepted)."""
+    try:
+        FixedPointForceController(config)
+    except ConfigError as refused:
+        return f"{refused.key}: {refused.problem}"
+    return None
+
+
+_UP, _DOWN = math.inf, -math.inf
+_SMALL_KVC = BASE.with_changes(k_vc_ratio=0.05)  # a full-open flow that fits at 5000 bar
+_BIG_AREAS = BASE.with_changes(area_a=0.02, area_b=0.01, v_a0=0.02, v_b0=0.01, k_vc_ratio=0.05)
+_RANGE = "(fixed-point range, see firmware_py/FIXED_POINT.md)"
+
+
+@pytest.mark.parametrize("config, field, edge, direction, refusal", [
+    (_SMALL_KVC, "pressure", 5e8, _UP, f"limits.pressure_bar: 5000 bar > 5000 bar: drops would overflow int32 Pa {_RANGE}"),
+    (BASE, "force", 4e6, _UP, f"limits.force_kn: a force error up to 8000 kN > 8000 kN would overflow int32 N Q8 {_RANGE}"),
+    (BASE, "force_rate", 5e8, _UP, f"limits.force_rate_kn_per_s: 500000 kN/s > 5e5 kN/s (int32 N/s Q2) {_RANGE}"),
+    (BASE, "position", 7.9, _UP, f"limits.position_mm: 7900 mm > 7900 mm (int32 m Q28) {_RANGE}"),
+    (BASE, "velocity", 15.9, _UP, f"limits.velocity_m_s: 15.9 m/s > 15.9 m/s (int32 m/s Q27) {_RANGE}"),
+    (BASE, "dp_min", 1.0, _DOWN, f"compensator.dp_min_bar: 1 Pa < 1 Pa, the pressure lsb {_RANGE}"),
+])
+def test_each_q_format_bound_accepts_its_edge_and_refuses_one_ulp_beyond(config, field, edge, direction, refusal):
+    """FIXED_POINT.md's ranges: the limit's own value is accepted, the next float beyond it refused,
+    naming its key; the force check adds the error's two ends (|F_ref| + |F_fb|, the latter the
+    larger of the force limit and the full-pressure force on both areas)."""
+    def at(value):
+        if field == "dp_min":
+            return config.with_changes(dp_min=value)
+        return config.with_changes(limits=replace(config.limits, **{field: value}))
+    assert _refusal(at(edge)) is None
+    assert _refusal(at(math.nextafter(edge, direction))) == refusal
+
+
+def test_the_full_pressure_force_on_both_areas_and_the_full_open_flow_are_bounded_too():
+    # A_A + A_B = 0.03 m^2 at 3000 bar: 9000 kN on the areas + 100 kN of limit
+    beyond = _BIG_AREAS.with_changes(limits=replace(LIM, force=1e5, pressure=3e8))
+    assert _refusal(beyond) == f"limits.force_kn: a force error up to 9100 kN > 8000 kN would overflow int32 N Q8 {_RANGE}"
+    assert _refusal(_BIG_AREAS.with_changes(limits=replace(LIM, force=1e5, pressure=2e8))) is None  # 6100 kN
+    # k_vC sqrt(4 x 5000 bar) = 8.9087e-7 x 44721 m^3/s
+    assert _refusal(BASE.with_changes(limits=replace(LIM, pressure=5e8))) == (
+        "compensator.k_vc_ratio: full-open flow k_vC sqrt(dp) up to 0.039841 m^3/s > 0.028 m^3/s (int32 m^3/s Q36) "
+        + _RANGE)
+
+
+def test_the_k_v_adaptation_is_refused_by_its_key_and_only_in_the_ff_law():
+    adaptive = BASE.with_changes(kv_adaptation=replace(BASE.kv_adaptation, enabled=True))
+    assert _refusal(adaptive.with_changes(law="ff")) == ('gains.ff.kv_adaptation.enabled: the fixed-point law has no '
+                                                         'k_v adaptation yet: set it "off" or run the float law')
+    assert _refusal(adaptive.with_changes(law="comp1")) is None  # only ff reads it
+    assert _refusal(BASE.with_changes(law="ff")) is None
+
+
 def test_make_controller_gives_the_fixed_point_law_on_request():
     assert isinstance(make_controller(BASE, fixed_point=True), FixedPointForceController)
     assert isinstance(make_controller(BASE), ForceController)
@@ -363,6 +417,34 @@ def test_signs_at_the_seeds_operating_point(law):
     assert fixed.step(REST, 5e3).u_v > 0.0
     fixed.reset()
     assert fixed.step(REST, -5e3).u_v < 0.0
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_a_reset_clears_the_integrator_and_a_non_finite_takeover_force_latches_the_fault(law):
+    fixed = FixedPointForceController(BASE.with_changes(law=law))
+    f_rest = fixed.step(REST, 0.0).f_fb
+    for _ in range(20):
+        fixed.step(REST, f_rest + 4e3)
+    fixed.reset(f_measured=f_rest)
+    held = fixed.step(REST, f_rest)  # no error, at rest, no rate: the integrator stays at 0
+    assert (held.u_v, held.integrator, held.fault, held.kv_ratio) == (0.0, 0.0, FAULT_NONE, 1.0)
+    fixed.reset(f_measured=math.nan)
+    assert fixed.step(REST, f_rest).fault == FAULT_NOT_FINITE
+    fixed.reset(f_measured=f_rest)
+    assert fixed.step(REST, f_rest).fault == FAULT_NONE
+
+
+@pytest.mark.parametrize("end", [+1.0, -1.0])
+def test_the_feed_forward_takes_the_end_stops_volumes_at_the_end_stop_and_beyond(end):
+    """x_p beyond an end stop gives, to the bit, the flow at the end stop: the chambers' volumes
+    are held at their end-stop values (V_A > 0 and V_B > 0 whatever the transducer reads)."""
+    config = BASE.with_changes(law="ff")
+    outputs = []
+    for x_p in (end * config.stroke / 2.0, end * (config.stroke / 2.0 + 1e-3)):
+        sample = SensorSample(**{**{f: getattr(REST, f) for f in REST.__slots__}, "x_p": x_p, "v_p": 0.05})
+        fixed = FixedPointForceController(config)
+        outputs.append(fixed.step(sample, 2e3, 80e3))
+    assert outputs[0].q_ff != 0.0 and outputs[0] == outputs[1]
 
 
 # --- determinism -------------------------------------------------------------------------------
