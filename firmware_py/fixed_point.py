@@ -340,7 +340,6 @@ class FixedPointForceController:
         check_fixed_point_ranges(config)
         self.config = config
         self.adapting = True  # the ForceLaw contract; this law adapts nothing
-        self.dt = config.dt
         self._flow_law = config.law != "pi"
         self._feed_forward = config.law == "ff"
         self._load_pressure = config.law == "comp2"

@@ -19,6 +19,7 @@ goal of the configuration holds (safety paths: every mutant killed; the rest: at
 from __future__ import annotations
 
 import argparse
+import fcntl
 import fnmatch
 import hashlib
 import json
@@ -36,6 +37,7 @@ ROOT = HERE.parent
 CONFIG = HERE / "config.toml"
 EQUIVALENT = HERE / "EQUIVALENT.txt"
 LEDGER = HERE / "RESULTS.json"  # the last result of every module, committed (see ledger_entry)
+RUNNING = "running"  # in a group's work directory while mutmut runs there: the pid of run.py
 
 KILLED = "killed"  # a test failed, or the mutant timed out (it hung: detected)
 SURVIVED = "survived"
@@ -188,13 +190,44 @@ def load_ledger() -> dict[str, dict]:
     return json.loads(LEDGER.read_text()) if LEDGER.exists() else {}
 
 
-def ledger_entry(s: "ModuleScore", diffs: dict, digest: str, when: str) -> dict:
-    """A module's result as the ledger keeps it: the counts, the surviving mutants (name, status,
-    fingerprint, changed lines: one that EQUIVALENT.txt lists later counts as equivalent then), and
-    the digest of the source the mutants were made from (a module changed since is stale)."""
-    return {"source_sha256": digest, "measured": when, "group": s.group, "seconds": round(s.seconds, 1),
-            "total": s.total, "killed": s.killed, "equivalent": s.equivalent,
-            "survivors": [[name, status, fp, changed_lines(diffs[name])] for name, status, fp, _ in s.survivors]}
+def save_ledger(updates: dict[str, dict], lock_dir: Path) -> None:
+    """Merge ``updates`` into mutation/RESULTS.json: under a lock (runs of different modules may
+    end at once), re-read inside it, written to a temporary file and renamed over the ledger (a
+    reader never sees half of it)."""
+    if not updates:
+        return
+    lock_dir.mkdir(parents=True, exist_ok=True)
+    with open(lock_dir / "ledger.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        ledger = load_ledger()
+        ledger.update(updates)
+        temporary = LEDGER.with_name(LEDGER.name + ".tmp")
+        temporary.write_text(json.dumps(dict(sorted(ledger.items())), indent=1, ensure_ascii=False) + "\n")
+        os.replace(temporary, LEDGER)
+
+
+def ledger_entry(s: "ModuleScore", diffs: dict, digest: str, made: float) -> dict:
+    """A module's result as the ledger keeps it: the counts; the surviving and the equivalent
+    mutants (name, status, fingerprint, changed lines), so that each is judged against
+    EQUIVALENT.txt as it is when the ledger is read (a line added counts the mutant as equivalent,
+    a line removed makes it a survivor again); the digest of the source the mutants were made from
+    (a module changed since is stale); when (``made``: the mtime of mutmut's results)."""
+    def rows(mutants):
+        return [[name, status, fp, changed_lines(diffs[name])] for name, status, fp, *_ in mutants]
+    return {"source_sha256": digest, "measured": s.measured, "measured_epoch": made, "group": s.group,
+            "seconds": round(s.seconds, 1), "total": s.total, "killed": s.killed, "equivalent": s.equivalent,
+            "survivors": rows(s.survivors), "equivalents": rows(s.equivalents)}
+
+
+def run_under_way(workdir: Path) -> bool:
+    """A mutation/run.py whose pid the group's RUNNING marker holds is alive (mutmut is writing
+    its results there: a --retest keeps the old verdicts until it has new ones)."""
+    try:
+        pid = int((workdir / RUNNING).read_text())
+        os.kill(pid, 0)
+    except (OSError, ValueError):
+        return False
+    return True
 
 
 @dataclass
@@ -204,11 +237,13 @@ class ModuleScore:
     seconds: float = 0.0  # wall time of the module's group (its modules share one mutmut run)
     ran: bool = True  # False: no results, neither in its work directory nor in the ledger
     measured: str = ""  # when its mutants last ran (UTC)
+    note: str = ""  # why its work directory's results were not taken
     stale: bool = False  # the module's source is not the one its results were measured on
     total: int = 0
     killed: int = 0
     equivalent: int = 0
     survivors: list[tuple[str, str, str, bool]] = field(default_factory=list)  # name, status, fp, safety
+    equivalents: list[tuple[str, str, str]] = field(default_factory=list)  # name, status, fp
 
     @property
     def counted(self) -> int:
@@ -222,6 +257,7 @@ class ModuleScore:
 def classify(config: dict, s: ModuleScore, name: str, status: str, fp: str, accepted: dict, used: set) -> None:
     if fp in accepted:
         s.equivalent += 1
+        s.equivalents.append((name, status, fp))
         used.add(fp)
     else:
         s.survivors.append((name, status, fp, in_safety_path(config, s.path, name)))
@@ -229,21 +265,33 @@ def classify(config: dict, s: ModuleScore, name: str, status: str, fp: str, acce
 
 def score(config: dict, groups: dict, workdirs: dict[str, Path], seconds: dict[str, float],
           ledger: dict[str, dict]):
-    """(scores per module, diffs of the survivors and equivalents, stale EQUIVALENT.txt lines).
+    """(scores per module, diffs of the survivors and equivalents, stale EQUIVALENT.txt lines,
+    the ledger entries to save).
 
-    A module's results come from its group's work directory when a run left them there, else from
-    the ledger (mutation/RESULTS.json, the last result of each module); either is marked stale when
-    the module's source differs from the one its mutants were made from. ``ledger`` is updated with
-    the results read from work directories."""
+    A module's results come from its group's work directory when a finished run left them there
+    and they are newer than its ledger entry (mutation/RESULTS.json, the last result of each
+    module: committed, so a work directory older than a pulled ledger does not win); else from the
+    ledger (a run still under way or cut off there is said so). Either is marked stale when the
+    module's source differs from the one its mutants were made from."""
     accepted = load_equivalent()
     used: set[str] = set()
-    scores, diffs, mutated = [], {}, []
+    scores, diffs, mutated, updates = [], {}, [], {}
     for group, (_, modules) in groups.items():
         workdir = workdirs[group]
         for path, codes in read_results(workdir, modules).items():
             s = ModuleScore(path, group, seconds.get(group, 0.0))
             current = source_digest(ROOT / path)
-            if (workdir / "mutants" / (path + ".meta")).exists():
+            entry = ledger.get(path)
+            meta = workdir / "mutants" / (path + ".meta")
+            made = meta.stat().st_mtime if meta.exists() else 0.0
+            take = meta.exists()
+            if take and run_under_way(workdir):
+                take, s.note = False, f"a run in mutation/.work/{group} is under way"
+            elif take and any(code is None for code in codes.values()):
+                take, s.note = False, f"the run in mutation/.work/{group} did not finish"
+            elif take and entry is not None and entry.get("measured_epoch", 0.0) >= made:
+                take = False  # the ledger's result is the newer one
+            if take:
                 for name, code in sorted(codes.items(), key=lambda kv: mutant_order(kv[0])):
                     s.total += 1
                     status = status_of(code)
@@ -255,27 +303,28 @@ def score(config: dict, groups: dict, workdirs: dict[str, Path], seconds: dict[s
                     classify(config, s, name, status, fingerprint(name, diff), accepted, used)
                 digest = source_digest(workdir / path)
                 mutated.append(module_name(path) + ".")
-                made = (workdir / "mutants" / (path + ".meta")).stat().st_mtime
                 s.measured = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(made))
-                if all(code is not None for code in codes.values()):  # not while a run is under way
-                    ledger[path] = ledger_entry(s, diffs, digest, s.measured)
-            elif path in ledger:
-                entry = ledger[path]
+                updates[path] = ledger_entry(s, diffs, digest, made)
+            elif entry is not None:
                 s.measured, s.seconds, digest = entry["measured"], entry["seconds"], entry["source_sha256"]
                 s.group = entry["group"]  # the group it ran in (its time is that group's)
-                s.total, s.killed, s.equivalent = entry["total"], entry["killed"], entry["equivalent"]
-                for name, status, fp, lines in entry["survivors"]:
+                s.total, s.killed = entry["total"], entry["killed"]
+                judged = entry["survivors"] + entry.get("equivalents", [])
+                if "equivalents" in entry:  # every mutant not killed is judged afresh
+                    mutated.append(module_name(path) + ".")
+                else:  # an entry of the first ledger: the equivalent ones only as a count
+                    s.equivalent = entry["equivalent"]
+                for name, status, fp, lines in judged:
                     diffs[name] = "\n".join(lines)
                     classify(config, s, name, status, fp, accepted, used)
             else:
                 s.ran, digest = False, current
             s.stale = digest != current
             scores.append(s)
-    # stale EQUIVALENT.txt lines only of modules scored from mutmut's results (the ledger keeps no
-    # names of the equivalent mutants; a module not run has none)
+    # stale EQUIVALENT.txt lines: of the modules whose equivalent mutants are all known by name
     stale = [line for fp, line in accepted.items() if fp not in used
              and any(line.split()[1].startswith(prefix) for prefix in mutated if len(line.split()) > 1)]
-    return scores, diffs, stale
+    return scores, diffs, stale, updates
 
 
 def mutant_order(name: str):
@@ -288,7 +337,7 @@ def goals(config: dict, scores: list[ModuleScore]) -> list[str]:
     failures = []
     for s in scores:
         if not s.ran:
-            failures.append(f"{s.path}: not run (no results in mutation/.work/{s.group} nor in RESULTS.json)")
+            failures.append(f"{s.path}: not run ({s.note or f'no results in mutation/.work/{s.group}'}; none in RESULTS.json)")
             continue
         if s.stale:
             failures.append(f"{s.path}: changed since its mutants were made: run it again")
@@ -308,15 +357,17 @@ def report(config: dict, groups: dict, scores: list[ModuleScore], diffs: dict, s
            "mutation/EQUIVALENT.txt not counted; a timeout counts as killed, a mutant no test executes as",
            f"survived. Goals: safety paths 100 %, the rest >= {100 * config['rest_goal']:.0f} %. "
            f"{max_children} worker(s) on {os.cpu_count()} cores. measured: when the module's mutants last ran",
-           "(results from its work directory, else its last ones in mutation/RESULTS.json; STALE, a goal failure,",
-           "when the module's source is not the one they were made from).", ""]
+           "(results from its work directory when a finished run there is newer than mutation/RESULTS.json's,",
+           "else RESULTS.json's; STALE, a goal failure, when the module's source is not the one they were made",
+           "from; a change of its tests is not tracked: run it again, or --retest).", ""]
     width = max([len(s.path) for s in scores] + [6])
     out.append(f"{'module':<{width}}  killed / counted   score  equivalent  survived  time (group)  measured")
     for s in scores:
         if not s.ran:
-            out.append(f"{s.path:<{width}}  not run")
+            out.append(f"{s.path:<{width}}  not run" + (f" ({s.note})" if s.note else ""))
             continue
         measured = s.measured + (", STALE: the module changed since" if s.stale else "")
+        measured += f" (from RESULTS.json: {s.note})" if s.note else ""
         out.append(f"{s.path:<{width}}  {s.killed:6d} / {s.counted:<7d} {100 * s.score:6.1f} %  {s.equivalent:10d}"
                    f"  {len(s.survivors):8d}  {s.seconds / 60:5.1f} min ({s.group})  {measured}")
     killed, counted = sum(s.killed for s in scores), sum(s.counted for s in scores)
@@ -422,7 +473,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mutation [{group}]: mutmut over {', '.join(group_modules)} against "
               f"{len(tests)} test file(s), {args.max_children} worker(s)"
               f"{f', {len(names)} survivor(s) again' if names else ''}; log {workdir / 'mutmut.log'}", flush=True)
-        code = run_mutmut(workdir, args.max_children, group_modules, names)
+        (workdir / RUNNING).write_text(f"{os.getpid()}\n")
+        try:
+            code = run_mutmut(workdir, args.max_children, group_modules, names)
+        finally:
+            (workdir / RUNNING).unlink(missing_ok=True)
         if code != 0:
             print(f"mutation/run.py: mutmut exited with {code}; the end of its log:", file=sys.stderr)
             tail = (workdir / "mutmut.log").read_text(errors="replace").replace("\r", "\n").splitlines()[-30:]
@@ -430,9 +485,8 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         seconds[group] = time.monotonic() - start + before
         (workdir / "seconds").write_text(f"{seconds[group]:.1f}\n")
-    ledger = load_ledger()
-    scores, diffs, stale = score(config, groups, workdirs, seconds, ledger)
-    LEDGER.write_text(json.dumps(dict(sorted(ledger.items())), indent=1, ensure_ascii=False) + "\n")
+    scores, diffs, stale, updates = score(config, groups, workdirs, seconds, load_ledger())
+    save_ledger(updates, args.workdir)
     text = report(config, groups, scores, diffs, stale, args.max_children)
     print(text, end="")
     if args.report:

@@ -19,7 +19,9 @@ from firmware_py.force_loop import (
     FAULT_OUT_OF_RANGE,
     ForceController,
     SensorSample,
+    feedback_force,
 )
+from firmware_py.law_contract import BRANCH_SUPPLY, BRANCH_TANK
 from firmware_py.laws import make_controller
 from firmware_py.fixed_point import (
     FixedPointForceController,
@@ -362,6 +364,20 @@ _UP, _DOWN = math.inf, -math.inf
 _SMALL_KVC = BASE.with_changes(k_vc_ratio=0.05)  # a full-open flow that fits at 5000 bar
 _BIG_AREAS = BASE.with_changes(area_a=0.02, area_b=0.01, v_a0=0.02, v_b0=0.01, k_vc_ratio=0.05)
 _RANGE = "(fixed-point range, see firmware_py/FIXED_POINT.md)"
+_FULL_SCALE_250_BAR = BASE.with_changes(limits=replace(LIM, pressure=25e6))  # sqrt(4 x 250 bar) = 1e4 exactly
+
+
+def _k_vc_ratio_at_the_flow_edge() -> float:
+    """The k_vc_ratio whose full-open flow k_vC sqrt(4 x 250 bar) is exactly 0.9 of the int32 Q36
+    flow range (FIXED_POINT.md: "<= 0.028 m^3/s"), found by stepping over the floats near it."""
+    edge = 0.9 * (2**31 - 1) / 2**36
+    ratio = edge / 1e4 / BASE.k_v
+    for _ in range(1000):
+        flow = _FULL_SCALE_250_BAR.with_changes(k_vc_ratio=ratio).k_vc * 1e4
+        if flow == edge:
+            return ratio
+        ratio = math.nextafter(ratio, math.inf if flow < edge else -math.inf)
+    raise AssertionError("no k_vc_ratio gives the edge flow exactly")
 
 
 @pytest.mark.parametrize("config, field, edge, direction, refusal", [
@@ -371,14 +387,16 @@ _RANGE = "(fixed-point range, see firmware_py/FIXED_POINT.md)"
     (BASE, "position", 7.9, _UP, f"limits.position_mm: 7900 mm > 7900 mm (int32 m Q28) {_RANGE}"),
     (BASE, "velocity", 15.9, _UP, f"limits.velocity_m_s: 15.9 m/s > 15.9 m/s (int32 m/s Q27) {_RANGE}"),
     (BASE, "dp_min", 1.0, _DOWN, f"compensator.dp_min_bar: 1 Pa < 1 Pa, the pressure lsb {_RANGE}"),
+    (_FULL_SCALE_250_BAR, "k_vc_ratio", _k_vc_ratio_at_the_flow_edge(), _UP,
+     f"compensator.k_vc_ratio: full-open flow k_vC sqrt(dp) up to 0.028125 m^3/s > 0.028 m^3/s (int32 m^3/s Q36) {_RANGE}"),
 ])
 def test_each_q_format_bound_accepts_its_edge_and_refuses_one_ulp_beyond(config, field, edge, direction, refusal):
     """FIXED_POINT.md's ranges: the limit's own value is accepted, the next float beyond it refused,
     naming its key; the force check adds the error's two ends (|F_ref| + |F_fb|, the latter the
     larger of the force limit and the full-pressure force on both areas)."""
     def at(value):
-        if field == "dp_min":
-            return config.with_changes(dp_min=value)
+        if field in ("dp_min", "k_vc_ratio"):
+            return config.with_changes(**{field: value})
         return config.with_changes(limits=replace(config.limits, **{field: value}))
     assert _refusal(at(edge)) is None
     assert _refusal(at(math.nextafter(edge, direction))) == refusal
@@ -445,6 +463,31 @@ def test_the_feed_forward_takes_the_end_stops_volumes_at_the_end_stop_and_beyond
         fixed = FixedPointForceController(config)
         outputs.append(fixed.step(sample, 2e3, 80e3))
     assert outputs[0].q_ff != 0.0 and outputs[0] == outputs[1]
+
+
+@pytest.mark.parametrize("law", ["comp1", "comp2", "ff"])
+def test_the_matched_valve_is_within_the_bound_too(law):
+    """sigma = 0.75 (chapter 7): comp2's drop sigma^2 / (sigma^2 + alpha^3) (eqs 4.43-4.44) and
+    the flow ratio of the ff law's chamber model in integers as in float, both branches (switch
+    "reference": the branch is the sign of F_ref; REST has F_L = 0)."""
+    config = BASE.with_changes(law=law, sigma=0.75, switch="reference")
+    moving = SensorSample(**{**{f: getattr(REST, f) for f in REST.__slots__}, "v_p": 0.05, "x_p": 0.1})
+    for f_ref in (20e3, -20e3, 3e3, -3e3):
+        assert_within_bound(config, [(REST, f_ref, 0.0), (moving, f_ref, 60e3)])
+    assert {FixedPointForceController(config).step(REST, f_ref).branch for f_ref in (3e3, -3e3)} == {
+        BRANCH_SUPPLY, BRANCH_TANK}
+
+
+def test_the_fixed_point_floor_at_the_smallest_accepted_dp_min_is_that_dp_min():
+    """dp_min = 1 Pa (the pressure lsb, the smallest the ranges accept): at a drop of 0 Pa the
+    compensator divides by k_vC sqrt(1 Pa), eq 6.1 with the floor, as the float law does."""
+    config = BASE.with_changes(law="comp1", dp_min=1.0)
+    at_supply = SensorSample(**{**{f: getattr(REST, f) for f in REST.__slots__}, "p_a": REST.p_s})
+    f_fb = feedback_force(at_supply, config)
+    for error in (100.0, 30.0, -30.0):
+        out = FixedPointForceController(config).step(at_supply, f_fb + error)
+        assert out.u_v == pytest.approx(out.q_ref / (config.k_vc * math.sqrt(1.0)), rel=1e-4)
+    assert_within_bound(config, [(at_supply, f_fb + error, 0.0) for error in (100.0, 30.0, -30.0)])
 
 
 # --- determinism -------------------------------------------------------------------------------

@@ -167,6 +167,16 @@ def test_csv_errors_name_the_file_and_line(tmp_path, text, where):
     assert str(path) in str(info.value) and where in str(info.value)
 
 
+def test_csv_error_shows_the_row_as_the_file_has_it_a_quoted_line_break_included(tmp_path):
+    """The csv module reads the file's bytes (newline=""): a quoted comment with a CRLF line break
+    is that cell's text, and the error shows it so (universal newlines would make it LF)."""
+    path = tmp_path / "notes.csv"
+    path.write_bytes(b't,f_ref,note\r\n0,nan,"first\r\nsecond"\r\n')
+    with pytest.raises(CsvReferenceError) as info:
+        CsvPlayback(path=path, dt=DT)
+    assert str(info.value) == f"{path}:3: t and f_ref must be finite, got ['0', 'nan', 'first\\r\\nsecond']"
+
+
 def test_csv_missing_file_is_a_reference_error(tmp_path):
     with pytest.raises(CsvReferenceError, match="cannot read"):
         CsvPlayback(path=tmp_path / "nope.csv", dt=DT)
