@@ -160,10 +160,12 @@ def test_the_estimate_stays_in_its_bounds_and_moves_at_most_its_rate(steps, rati
 
 
 def test_the_estimate_follows_the_forgetting_least_squares_fit_of_its_docstring():
-    """An oracle of the fit from the configuration alone (force_loop.py's docstring): forgetting
-    w = 1 - T_s / time, a prior of one time constant of samples at the gate flow min_flow k_vC
-    sqrt(p_S / 2) on the estimate held, theta <- sum(theta Q_ff^2) / sum(Q_ff Q_ref) clamped to
-    [ratio_min, ratio_max], moved at most rate T_s per step; the flows are the law's own outputs."""
+    """An oracle of the fit from the configuration (force_loop.py's docstring): forgetting
+    w = 1 - T_s / time, a prior of one time constant of samples at the gate flow on the estimate
+    held, theta <- sum(theta Q_ff^2) / sum(Q_ff Q_ref) clamped to [ratio_min, ratio_max], moved at
+    most rate T_s per step; the flows are the law's own outputs. The prior's gate flow is taken at
+    the nominal drop p_S / 2 (min_flow k_vC sqrt(p_S / 2)), which the docstring does not say: that
+    figure is ForceController's construction, pinned here."""
     adapt = KvAdaptation(enabled=True, time=0.2, rate=5.0, ratio_min=0.9, ratio_max=1.1)
     config = CONFIG.with_changes(kv_adaptation=adapt)
     law = ForceController(config)

@@ -186,6 +186,39 @@ def test_full_valve_step_is_slew_rate_limited(bench):
     assert max(x_v) <= 1.0 and x_v[-1] == pytest.approx(1.0, abs=1e-6)  # measured 4.3e-7 short
 
 
+@pytest.mark.parametrize("zeta_v", [0.3, 0.95])
+def test_an_underdamped_spool_stops_dead_at_its_travel_and_leaves_it_on_the_reverse_command(bench, zeta_v):
+    """A spool whose damping lets it overshoot (zeta_v below the seed's 1.0; at 0.95 it arrives
+    slowly) runs onto its travel stop at +-1: it is held there at exactly +-1 with no velocity
+    (an inelastic stop, as the piston's), and the reverse command takes it off the stop to the
+    other one."""
+    plant = PlantSimulator(bench.replace(zeta_v=zeta_v))
+    path = []
+    for command in (-1.0, 1.0, -1.0):
+        for _ in range(50):
+            plant.step(command)
+            path.append((command, plant.state[0], plant.state[1]))
+    assert all(-1.0 <= x_v <= 1.0 for _, x_v, _ in path)
+    for stop in (1.0, -1.0):
+        held = [(command, v_v) for command, x_v, v_v in path if x_v == stop]
+        assert len(held) > 5 and all(command == stop for command, _ in held)
+        assert all(v_v == 0.0 for _, v_v in held)
+    assert path[-1][1] == -1.0 and path[99][1] == 1.0  # each command ends on its stop
+
+
+@pytest.mark.parametrize("stop", [1.0, -1.0])
+def test_a_spool_on_its_stop_leaves_it_for_a_command_just_inside(bench, stop):
+    """From the stop, a command of 0.995 of the travel pulls the spool off it gently (a velocity
+    well below 1 /s at first): it settles at the command (eq 4.11), not held on the stop."""
+    plant = PlantSimulator(bench.replace(zeta_v=0.3))
+    for _ in range(50):
+        plant.step(stop)
+    assert plant.state[0] == stop
+    for _ in range(100):
+        plant.step(0.995 * stop)
+    assert plant.state[0] == pytest.approx(0.995 * stop, abs=1e-4)
+
+
 # --- options and bad input ------------------------------------------------------------------
 
 def test_pressure_dependent_bulk_modulus_changes_the_transient_not_the_steady_state(no_load_bench):
