@@ -316,3 +316,22 @@ def test_a_batch_must_share_the_laminar_drop(bench):
 
     with pytest.raises(ValueError, match="^a batch must share dp_laminar$"):
         BatchPlant([bench, bench.replace(dp_laminar=0.1 * BAR)])
+
+
+@pytest.mark.parametrize("dominant, changes", [
+    ("mechanical", {"b_p": 5e6}),  # a stiff viscous load: (b_v + F_s/gamma + b_p) / M
+    ("valve", {"f_c": 0.0, "f_s": 0.0, "b_v": 1e4, "zeta_v": 0.7}),  # little friction: the spool's 2 zeta_v omega_v
+    ("chamber B", {"c_b_ext": 1e-8}),  # a leaking chamber B: beta / V_B (c_le + c_B,ext)
+])
+def test_the_stiffness_estimate_is_its_docstrings_largest_term(bench, dominant, changes):
+    """make_stiffness's estimate of the largest |eigenvalue| with the spool closed and the piston
+    at rest (no look-ahead), each of its terms made the largest in turn: the mechanical one, the
+    valve's, a chamber's (the orifice's slope is 0 at x_v = 0, only the leakage is left)."""
+    b = bench.replace(**changes)
+    terms = {"mechanical": (b.b_v + b.f_s / b.gamma + b.b_p) / b.mass,
+             "valve": 2.0 * b.zeta_v * b.omega_v,
+             "chamber A": b.beta / b.v_a0 * (b.c_le + b.c_a_ext),
+             "chamber B": b.beta / b.v_b0 * (b.c_le + b.c_b_ext)}
+    assert max(terms, key=terms.get) == dominant
+    closed = (0.0, 0.0, 0.0, 0.0, 105e5, 140e5)
+    assert make_stiffness(constants_of(b))(closed, 0.0, 250e5) == pytest.approx(terms[dominant], rel=1e-12)
