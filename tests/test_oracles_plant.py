@@ -335,3 +335,49 @@ def test_the_stiffness_estimate_is_its_docstrings_largest_term(bench, dominant, 
     assert max(terms, key=terms.get) == dominant
     closed = (0.0, 0.0, 0.0, 0.0, 105e5, 140e5)
     assert make_stiffness(constants_of(b))(closed, 0.0, 250e5) == pytest.approx(terms[dominant], rel=1e-12)
+
+
+def _chambers_stiffest(bench):
+    """The bench with little friction and a lightly damped spool: its chambers' terms decide."""
+    return bench.replace(f_c=0.0, f_s=0.0, b_v=1e4, zeta_v=0.05)
+
+
+def _orifice_slope(b, drop):
+    """d sqrt(dp) / d dp above the laminar region, 1/sqrt(dp_laminar) within it (make_stiffness)."""
+    return 0.5 / math.sqrt(drop) if drop > b.dp_laminar else 1.0 / math.sqrt(b.dp_laminar)
+
+
+@pytest.mark.parametrize("p_a, p_b", [(240e5, 20e5), (20e5, 245e5)], ids=["A near supply", "B near supply"])
+def test_the_stiffness_estimate_of_an_open_spool_takes_each_chambers_smaller_drop(bench, p_a, p_b):
+    """Spool at 0.3 (the signal 0.2): each chamber's term is beta / V (k_v opening s(dp) + leak),
+    dp the smaller of its drops to supply and to tank, opening the larger of |x_v| and |u_v|."""
+    bench, p_s = _chambers_stiffest(bench), 250e5
+    lam = make_stiffness(constants_of(bench))((0.3, 0.0, 0.0, 0.0, p_a, p_b), 0.2, p_s)
+    drop_a, drop_b = min(abs(p_s - p_a), abs(p_a - bench.p_t)), min(abs(p_b - bench.p_t), abs(p_s - p_b))
+    term_a = bench.beta / bench.v_a0 * (bench.k_v * 0.3 * _orifice_slope(bench, drop_a) + bench.c_le + bench.c_a_ext)
+    term_b = bench.beta / bench.v_b0 * (bench.k_vb * 0.3 * _orifice_slope(bench, drop_b) + bench.c_le + bench.c_b_ext)
+    mechanical = (bench.b_v + bench.f_s / bench.gamma + bench.b_p) / bench.mass
+    assert max(term_a, term_b) > max(mechanical, 2.0 * bench.zeta_v * bench.omega_v)  # a chamber's term decides
+    assert lam == pytest.approx(max(term_a, term_b), rel=1e-12)
+
+
+@pytest.mark.parametrize("v_p, stops", [(0.5, True), (-0.5, False)], ids=["onto the stop", "away from it"])
+def test_the_stiffness_look_ahead_takes_off_the_pressure_rate_and_at_a_stop_the_displacement_flow(bench, v_p, stops):
+    """With the period dt and the state's rate, each drop is first reduced by dt |dp/dt|, and when
+    the piston reaches an end stop within dt also by dt |v_p| beta A / V (its displacement flow
+    left unbalanced once it stops); the piston 1 mm short of +L/2."""
+    bench, p_s, p_a, p_b, dt = _chambers_stiffest(bench), 250e5, 150e5, 100e5, 4e-3
+    x_p = bench.stroke / 2.0 - 1e-3
+    rate = (0.0, 0.0, v_p, 0.0, 2e8, -3e8)  # dp_A/dt, dp_B/dt [Pa/s]
+    lam = make_stiffness(constants_of(bench))((0.3, 0.0, x_p, v_p, p_a, p_b), 0.3, p_s, dt, rate)
+    v_a, v_b = bench.v_a0 - x_p * bench.area_a, bench.v_b0 + x_p * bench.area_b
+    piston = abs(v_p) * bench.beta if stops else 0.0
+    drop_a = min(abs(p_s - p_a), abs(p_a - bench.p_t)) - dt * (abs(rate[4]) + piston * bench.area_a / v_a)
+    drop_b = min(abs(p_b - bench.p_t), abs(p_s - p_b)) - dt * (abs(rate[5]) + piston * bench.area_b / v_b)
+    term_a = bench.beta / v_a * (bench.k_v * 0.3 * _orifice_slope(bench, drop_a) + bench.c_le + bench.c_a_ext)
+    term_b = bench.beta / v_b * (bench.k_vb * 0.3 * _orifice_slope(bench, drop_b) + bench.c_le + bench.c_b_ext)
+    mechanical = (bench.b_v + bench.f_s / bench.gamma + bench.b_p) / bench.mass
+    assert max(term_a, term_b) > max(mechanical, 2.0 * bench.zeta_v * bench.omega_v)  # a chamber's term decides
+    assert lam == pytest.approx(max(term_a, term_b), rel=1e-12)
+    without = make_stiffness(constants_of(bench))((0.3, 0.0, x_p, v_p, p_a, p_b), 0.3, p_s)
+    assert lam > without  # the look-ahead only ever raises the estimate here
