@@ -381,3 +381,27 @@ def test_the_stiffness_look_ahead_takes_off_the_pressure_rate_and_at_a_stop_the_
     assert lam == pytest.approx(max(term_a, term_b), rel=1e-12)
     without = make_stiffness(constants_of(bench))((0.3, 0.0, x_p, v_p, p_a, p_b), 0.3, p_s)
     assert lam > without  # the look-ahead only ever raises the estimate here
+
+
+@pytest.mark.parametrize("zeta_v", [0.5, 1.0, 1.6])
+def test_a_small_spool_step_follows_the_closed_form_of_eq_4_11(bench, zeta_v):
+    """x_v'' = omega_v^2 (u_v - x_v) - 2 zeta_v omega_v x_v' from rest, a step of 1 % (below the
+    slew limit): under-, critically and over-damped closed forms, sampled every period."""
+    b = bench.replace(zeta_v=zeta_v)
+    plant, step, w = PlantSimulator(b), 0.01, b.omega_v
+
+    def closed_form(t):
+        if zeta_v < 1.0:
+            wd = w * math.sqrt(1.0 - zeta_v**2)
+            return step * (1.0 - math.exp(-zeta_v * w * t) * (math.cos(wd * t) + zeta_v * w / wd * math.sin(wd * t)))
+        if zeta_v == 1.0:
+            return step * (1.0 - math.exp(-w * t) * (1.0 + w * t))
+        r1, r2 = -w * (zeta_v - math.sqrt(zeta_v**2 - 1.0)), -w * (zeta_v + math.sqrt(zeta_v**2 - 1.0))
+        return step * (1.0 + (r2 * math.exp(r1 * t) - r1 * math.exp(r2 * t)) / (r1 - r2))
+
+    errors = []
+    for k in range(1, 31):
+        plant.step(step)
+        errors.append(abs(plant.state[0] - closed_form(k * plant.dt)))
+    # RK4 with its sub-steps; measured 8.7e-8, 1.5e-7, 5.6e-7 (of a 0.01 step): bounds at 2x
+    assert max(errors) <= {0.5: 1.8e-7, 1.0: 3.0e-7, 1.6: 1.2e-6}[zeta_v]

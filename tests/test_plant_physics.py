@@ -234,10 +234,10 @@ def test_pressure_dependent_bulk_modulus_changes_the_transient_not_the_steady_st
 
 def test_batch_may_mix_constant_and_pressure_dependent_bulk_modulus(no_load_bench):
     benches = [no_load_bench, no_load_bench.replace(beta_knee=50e5)]
-    batch = BatchPlant(benches)
-    singles = [PlantSimulator(b) for b in benches]
     with warnings.catch_warnings():
-        warnings.simplefilter("error")  # no division by the zero knee
+        warnings.simplefilter("error")  # no division by the zero knee, building the model nor stepping it
+        batch = BatchPlant(benches)
+        singles = [PlantSimulator(b) for b in benches]
         for _ in range(200):
             batch.step(0.1)
             for plant in singles:
