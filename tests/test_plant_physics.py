@@ -173,14 +173,15 @@ def test_pulled_piston_cavitates_chamber_a_at_the_floor_and_never_below(no_load_
     assert samples[-1].x_p < 0
 
 
-def test_full_valve_step_is_slew_rate_limited(bench):
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_full_valve_step_is_slew_rate_limited(bench, sign):
     """Table 4.1: |dx_v/dt| <= 80 1/s, so a full step takes at least 12.5 ms; travel stops at 1."""
     plant = PlantSimulator(bench)
     x_v, v_v = [], []
     for _ in range(50):
-        plant.step(1.0)
-        x_v.append(plant.state[0])
-        v_v.append(plant.state[1])
+        plant.step(sign)
+        x_v.append(sign * plant.state[0])
+        v_v.append(sign * plant.state[1])
     assert all(x <= bench.slew_rate * (k + 1) * 1e-3 + 1e-12 for k, x in enumerate(x_v))
     assert max(v_v) == bench.slew_rate  # the limit is reached and held, not exceeded
     assert max(x_v) <= 1.0 and x_v[-1] == pytest.approx(1.0, abs=1e-6)  # measured 4.3e-7 short
