@@ -487,6 +487,9 @@ def test_the_fixed_point_floor_at_the_smallest_accepted_dp_min_is_that_dp_min():
     for error in (100.0, 30.0, -30.0):
         out = FixedPointForceController(config).step(at_supply, f_fb + error)
         assert out.u_v == pytest.approx(out.q_ref / (config.k_vc * math.sqrt(1.0)), rel=1e-4)
+    # these steps stay within the stated bound (measured 9.1e-6); at dp_min = 1 Pa it does not
+    # hold for every input (FIXED_POINT.md states it for the shipped dp_min, scaling with
+    # sqrt(5 bar / dp_min): a drop of exactly 1 Pa unfloored reaches 2.5e-5)
     assert_within_bound(config, [(at_supply, f_fb + error, 0.0) for error in (100.0, 30.0, -30.0)])
 
 
