@@ -220,6 +220,19 @@ def test_a_spool_on_its_stop_leaves_it_for_a_command_just_inside(bench, stop):
     assert plant.state[0] == pytest.approx(0.995 * stop, abs=1e-4)
 
 
+@pytest.mark.parametrize("stop", [1.0, -1.0])
+def test_a_piston_resting_on_an_end_stop_leaves_it_under_a_small_pull(no_load_bench, stop):
+    """The end stop holds the piston only against forces into it: 300 N away from the stop (an
+    acceleration of 0.4 m/s^2 on 730 kg, the valve closed) moves it off by micrometres within
+    20 ms (measured 2.1 and 3.3 um), the oil's compliance taking the pull."""
+    b = no_load_bench
+    x_stop = stop * b.stroke / 2.0
+    plant = PlantSimulator(b, state=rest_state(b, x_p=x_stop))
+    for _ in range(20):
+        plant.step(0.0, f_ext=-stop * 300.0)
+    assert -stop * (plant.state[2] - x_stop) > 1e-6 and -stop * plant.state[3] > 0.0
+
+
 # --- options and bad input ------------------------------------------------------------------
 
 def test_pressure_dependent_bulk_modulus_changes_the_transient_not_the_steady_state(no_load_bench):
