@@ -215,7 +215,7 @@ def ledger_entry(s: "ModuleScore", diffs: dict, digest: str, made: float) -> dic
     def rows(mutants):
         return [[name, status, fp, changed_lines(diffs[name])] for name, status, fp, *_ in mutants]
     return {"source_sha256": digest, "measured": s.measured, "measured_epoch": made, "group": s.group,
-            "seconds": round(s.seconds, 1), "total": s.total, "killed": s.killed, "equivalent": s.equivalent,
+            "seconds": round(s.seconds, 1), "total": s.total, "killed": s.killed,
             "survivors": rows(s.survivors), "equivalents": rows(s.equivalents)}
 
 

@@ -321,7 +321,7 @@ REST = SensorSample(p_a=105e5, p_b=140e5, p_s=250e5, p_t=1e5, x_p=0.0, v_p=0.0, 
 def test_non_finite_input_is_a_latched_fault_with_the_valve_at_zero(law):
     config = BASE.with_changes(law=law)
     fixed, ref = FixedPointForceController(config), ForceController(config)
-    bad = SensorSample(**{**{f: getattr(REST, f) for f in REST.__slots__}, "p_a": float("nan")})
+    bad = replace(REST, p_a=float("nan"))
     for controller in (fixed, ref):
         assert controller.step(bad, 0.0).fault == FAULT_NOT_FINITE
         out = controller.step(REST, 1e4)  # latched
@@ -334,7 +334,7 @@ def test_non_finite_input_is_a_latched_fault_with_the_valve_at_zero(law):
 @pytest.mark.parametrize("law", LAWS)
 def test_out_of_range_input_faults_as_in_the_float_law(law):
     config = BASE.with_changes(law=law)
-    beyond = SensorSample(**{**{f: getattr(REST, f) for f in REST.__slots__}, "p_s": 1.01 * LIM.pressure})
+    beyond = replace(REST, p_s=1.01 * LIM.pressure)
     fixed, ref = FixedPointForceController(config), ForceController(config)
     assert fixed.step(beyond, 0.0) == ref.step(beyond, 0.0)
     assert fixed.step(beyond, 0.0).fault == FAULT_OUT_OF_RANGE
@@ -459,7 +459,7 @@ def test_the_feed_forward_takes_the_end_stops_volumes_at_the_end_stop_and_beyond
     config = BASE.with_changes(law="ff")
     outputs = []
     for x_p in (end * config.stroke / 2.0, end * (config.stroke / 2.0 + 1e-3)):
-        sample = SensorSample(**{**{f: getattr(REST, f) for f in REST.__slots__}, "x_p": x_p, "v_p": 0.05})
+        sample = replace(REST, x_p=x_p, v_p=0.05)
         fixed = FixedPointForceController(config)
         outputs.append(fixed.step(sample, 2e3, 80e3))
     assert outputs[0].q_ff != 0.0 and outputs[0] == outputs[1]
@@ -471,7 +471,7 @@ def test_the_matched_valve_is_within_the_bound_too(law):
     the flow ratio of the ff law's chamber model in integers as in float, both branches (switch
     "reference": the branch is the sign of F_ref; REST has F_L = 0)."""
     config = BASE.with_changes(law=law, sigma=0.75, switch="reference")
-    moving = SensorSample(**{**{f: getattr(REST, f) for f in REST.__slots__}, "v_p": 0.05, "x_p": 0.1})
+    moving = replace(REST, v_p=0.05, x_p=0.1)
     for f_ref in (20e3, -20e3, 3e3, -3e3):
         assert_within_bound(config, [(REST, f_ref, 0.0), (moving, f_ref, 60e3)])
     assert {FixedPointForceController(config).step(REST, f_ref).branch for f_ref in (3e3, -3e3)} == {
@@ -482,7 +482,7 @@ def test_the_fixed_point_floor_at_the_smallest_accepted_dp_min_is_that_dp_min():
     """dp_min = 1 Pa (the pressure lsb, the smallest the ranges accept): at a drop of 0 Pa the
     compensator divides by k_vC sqrt(1 Pa), eq 6.1 with the floor, as the float law does."""
     config = BASE.with_changes(law="comp1", dp_min=1.0)
-    at_supply = SensorSample(**{**{f: getattr(REST, f) for f in REST.__slots__}, "p_a": REST.p_s})
+    at_supply = replace(REST, p_a=REST.p_s)
     f_fb = feedback_force(at_supply, config)
     for error in (100.0, 30.0, -30.0):
         out = FixedPointForceController(config).step(at_supply, f_fb + error)

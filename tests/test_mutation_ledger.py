@@ -39,12 +39,14 @@ def _entry(run, tmp_path, *, epoch=100.0, digest=None, equivalents=True):
     """A ledger entry of pkg/guard.py: 10 mutants, 8 killed, one survivor and one equivalent."""
     entry = {"source_sha256": digest or run.source_digest(tmp_path / "pkg" / "guard.py"),
              "measured": "2026-12-22 09:00 UTC", "measured_epoch": epoch, "group": "guard", "seconds": 60.0,
-             "total": 10, "killed": 8, "equivalent": 1,
+             "total": 10, "killed": 8,
              "survivors": [["pkg.guard.x_guard__mutmut_1", "survived", "aaaaaaaaaa", ["-    return x > 0",
                                                                                      "+    return x >= 0"]]]}
     if equivalents:
         entry["equivalents"] = [["pkg.guard.x_guard__mutmut_2", "survived", "bbbbbbbbbb",
                                  ["-    return x > 0", "+    return x > 1"]]]
+    else:  # an entry of the first ledger: its equivalent mutants only as a count
+        entry["equivalent"] = 1
     return entry
 
 

@@ -318,6 +318,27 @@ def test_a_batch_must_share_the_laminar_drop(bench):
         BatchPlant([bench, bench.replace(dp_laminar=0.1 * BAR)])
 
 
+def _orifice_slope(b, drop):
+    """d sqrt(dp) / d dp above the laminar region, 1/sqrt(dp_laminar) within it (make_stiffness)."""
+    return 0.5 / math.sqrt(drop) if drop > b.dp_laminar else 1.0 / math.sqrt(b.dp_laminar)
+
+
+def _docstring_terms(b, *, opening, drop_a, drop_b, v_a, v_b) -> dict[str, float]:
+    """make_stiffness's terms as its docstring states them [1/s]: mechanical (viscous + the tanh
+    friction's slope at v = 0, over the mass), the valve's 2 zeta_v omega_v, and each chamber's
+    beta / V (k_v opening s(dp) + its leakage)."""
+    return {"mechanical": (b.b_v + b.f_s / b.gamma + b.b_p) / b.mass,
+            "valve": 2.0 * b.zeta_v * b.omega_v,
+            "chamber A": b.beta / v_a * (b.k_v * opening * _orifice_slope(b, drop_a) + b.c_le + b.c_a_ext),
+            "chamber B": b.beta / v_b * (b.k_vb * opening * _orifice_slope(b, drop_b) + b.c_le + b.c_b_ext)}
+
+
+def _the_chambers_decide(terms: dict[str, float]) -> float:
+    """The estimate the terms give, after checking that a chamber's term is the largest."""
+    assert max(terms, key=terms.get) in ("chamber A", "chamber B")
+    return max(terms.values())
+
+
 @pytest.mark.parametrize("dominant, changes", [
     ("mechanical", {"b_p": 5e6}),  # a stiff viscous load: (b_v + F_s/gamma + b_p) / M
     ("valve", {"f_c": 0.0, "f_s": 0.0, "b_v": 1e4, "zeta_v": 0.7}),  # little friction: the spool's 2 zeta_v omega_v
@@ -328,10 +349,7 @@ def test_the_stiffness_estimate_is_its_docstrings_largest_term(bench, dominant, 
     at rest (no look-ahead), each of its terms made the largest in turn: the mechanical one, the
     valve's, a chamber's (the orifice's slope is 0 at x_v = 0, only the leakage is left)."""
     b = bench.replace(**changes)
-    terms = {"mechanical": (b.b_v + b.f_s / b.gamma + b.b_p) / b.mass,
-             "valve": 2.0 * b.zeta_v * b.omega_v,
-             "chamber A": b.beta / b.v_a0 * (b.c_le + b.c_a_ext),
-             "chamber B": b.beta / b.v_b0 * (b.c_le + b.c_b_ext)}
+    terms = _docstring_terms(b, opening=0.0, drop_a=b.p_s, drop_b=b.p_s, v_a=b.v_a0, v_b=b.v_b0)
     assert max(terms, key=terms.get) == dominant
     closed = (0.0, 0.0, 0.0, 0.0, 105e5, 140e5)
     assert make_stiffness(constants_of(b))(closed, 0.0, 250e5) == pytest.approx(terms[dominant], rel=1e-12)
@@ -342,9 +360,6 @@ def _chambers_stiffest(bench):
     return bench.replace(f_c=0.0, f_s=0.0, b_v=1e4, zeta_v=0.05)
 
 
-def _orifice_slope(b, drop):
-    """d sqrt(dp) / d dp above the laminar region, 1/sqrt(dp_laminar) within it (make_stiffness)."""
-    return 0.5 / math.sqrt(drop) if drop > b.dp_laminar else 1.0 / math.sqrt(b.dp_laminar)
 
 
 @pytest.mark.parametrize("p_a, p_b", [(240e5, 20e5), (20e5, 245e5)], ids=["A near supply", "B near supply"])
@@ -354,11 +369,8 @@ def test_the_stiffness_estimate_of_an_open_spool_takes_each_chambers_smaller_dro
     bench, p_s = _chambers_stiffest(bench), 250e5
     lam = make_stiffness(constants_of(bench))((0.3, 0.0, 0.0, 0.0, p_a, p_b), 0.2, p_s)
     drop_a, drop_b = min(abs(p_s - p_a), abs(p_a - bench.p_t)), min(abs(p_b - bench.p_t), abs(p_s - p_b))
-    term_a = bench.beta / bench.v_a0 * (bench.k_v * 0.3 * _orifice_slope(bench, drop_a) + bench.c_le + bench.c_a_ext)
-    term_b = bench.beta / bench.v_b0 * (bench.k_vb * 0.3 * _orifice_slope(bench, drop_b) + bench.c_le + bench.c_b_ext)
-    mechanical = (bench.b_v + bench.f_s / bench.gamma + bench.b_p) / bench.mass
-    assert max(term_a, term_b) > max(mechanical, 2.0 * bench.zeta_v * bench.omega_v)  # a chamber's term decides
-    assert lam == pytest.approx(max(term_a, term_b), rel=1e-12)
+    terms = _docstring_terms(bench, opening=0.3, drop_a=drop_a, drop_b=drop_b, v_a=bench.v_a0, v_b=bench.v_b0)
+    assert lam == pytest.approx(_the_chambers_decide(terms), rel=1e-12)
 
 
 @pytest.mark.parametrize("v_p, stops", [(0.5, True), (-0.5, False)], ids=["onto the stop", "away from it"])
@@ -374,11 +386,8 @@ def test_the_stiffness_look_ahead_takes_off_the_pressure_rate_and_at_a_stop_the_
     piston = abs(v_p) * bench.beta if stops else 0.0
     drop_a = min(abs(p_s - p_a), abs(p_a - bench.p_t)) - dt * (abs(rate[4]) + piston * bench.area_a / v_a)
     drop_b = min(abs(p_b - bench.p_t), abs(p_s - p_b)) - dt * (abs(rate[5]) + piston * bench.area_b / v_b)
-    term_a = bench.beta / v_a * (bench.k_v * 0.3 * _orifice_slope(bench, drop_a) + bench.c_le + bench.c_a_ext)
-    term_b = bench.beta / v_b * (bench.k_vb * 0.3 * _orifice_slope(bench, drop_b) + bench.c_le + bench.c_b_ext)
-    mechanical = (bench.b_v + bench.f_s / bench.gamma + bench.b_p) / bench.mass
-    assert max(term_a, term_b) > max(mechanical, 2.0 * bench.zeta_v * bench.omega_v)  # a chamber's term decides
-    assert lam == pytest.approx(max(term_a, term_b), rel=1e-12)
+    terms = _docstring_terms(bench, opening=0.3, drop_a=drop_a, drop_b=drop_b, v_a=v_a, v_b=v_b)
+    assert lam == pytest.approx(_the_chambers_decide(terms), rel=1e-12)
     without = make_stiffness(constants_of(bench))((0.3, 0.0, x_p, v_p, p_a, p_b), 0.3, p_s)
     assert lam > without  # the look-ahead only ever raises the estimate here
 
