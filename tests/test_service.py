@@ -65,7 +65,7 @@ def test_the_firmware_reports_ready_feeds_the_watchdog_from_its_loop_and_says_st
             idle = _datagrams(manager, 0.5)
             assert "WATCHDOG=1" not in idle  # no samples, no loop turning: nothing to vouch for
             plant = subprocess.run([sys.executable, "-m", "plant_sim", "serve", "--bus", channel, "--mode",
-                                    "lockstep", "--samples", "1000"], cwd=ROOT, capture_output=True, text=True,
+                                    "lockstep", "--samples", "3000"], cwd=ROOT, capture_output=True, text=True,
                                    timeout=120)
             assert plant.returncode == 0, plant.stderr
             running = _datagrams(manager, 0.2)
@@ -75,6 +75,6 @@ def test_the_firmware_reports_ready_feeds_the_watchdog_from_its_loop_and_says_st
         last = _datagrams(manager, 1.0)
     assert firmware.returncode == 0, firmware.stderr.read()
     assert "STOPPING=1" in last
-    # 1000 samples at several hundred per second, a watchdog every 50 ms: tens of them, all
-    # from the loop (none came while it had no samples)
+    # 3000 samples, a watchdog every 50 ms of loop: tens of them (1000 samples gave only 9 on an
+    # idle VM, under 0.5 s of loop), all from the loop (none came while it had no samples)
     assert running.count("WATCHDOG=1") >= 10, running
