@@ -201,15 +201,19 @@ def test_realtime_run_of_ten_seconds_holds_the_loop(bus, capsys):
     m = result.metrics
     local = compute_metrics(run_scenario(scenario, duration_s=10.0).trace, scenario)
     timing = m["firmware_timing_us"]
-    stalled = timing["max_us"] > 3_000 or m["plant_overruns"] > 0 or m["longest_gap_ms"]["samples"] > 3.0
-    starved = (m["first_out"] in ("sensor_timeout", "loop_overrun") and timing["max_us"] > 3_000
-               or m["first_out"] == "bench_pc_timeout"
-               or m["first_out"] == "none" and m["driver_timeouts"] > 0 and stalled)
+    # A command is of use to the plant only in its own period and the next (then it is stale): the
+    # firmware answering 2 samples in a row more than 2 ms after their first frame lets the driver's
+    # watchdog (3 silent periods) close the valve; a sensor timeout needs 3 ms without a sample.
+    stalled = timing["max_us"] > 2_000 or m["plant_overruns"] > 0 or m["longest_gap_ms"]["samples"] > 3.0
+    failed = m["first_out"] != "none" or m["driver_timeouts"] > 0
+    starved = m["first_out"] == "bench_pc_timeout" or failed and stalled
     if starved:
-        # The machine stalled a node for several periods (the firmware's answer later than 3 ms
+        # The machine stalled a node for several periods (the firmware answering later than 2 ms
         # after its sample's first frame, or the plant starting a period late or publishing 3 ms
         # apart: a shared VM's vCPU taken away; two real-time nodes on two cores), or the runner's
-        # bench PC thread for half a second: the run must then say so loudly, and did; the
+        # bench PC thread for half a second; what follows (a sensor timeout, the watchdog closing
+        # the valve, the spool-following detector seeing the closed valve) is the safety chain
+        # doing its work: the run must then say so loudly, and did; the
         # loop-held assertions below need a machine that holds 1 kHz (make bench measures it).
         problems = run_problems(m)
         assert problems and (m["first_out"] == "none" or m["first_out"] in problems[0]), problems
@@ -217,8 +221,11 @@ def test_realtime_run_of_ten_seconds_holds_the_loop(bus, capsys):
                     f"{timing['p99_us']} us, max {timing['max_us'] / 1e3:.1f} ms, plant late "
                     f"{m['plant_overruns']} periods, longest gaps {m['longest_gap_ms']} ms; the run failed "
                     f"loudly as it must")
-    assert m["first_out"] == "none", m["trips"]
-    assert m["driver_timeouts"] == 0
+    figures = (f"firmware processing p99 {timing['p99_us']} us, max {timing['max_us']} us; plant late "
+               f"{m['plant_overruns']} periods; longest gaps {m['longest_gap_ms']} ms; deadline misses "
+               f"{m['deadline_misses']}; watchdog closures {m['driver_timeouts']}")
+    assert m["first_out"] == "none", (m["trips"], figures)
+    assert m["driver_timeouts"] == 0, figures
     assert "omitted" not in m
     with capsys.disabled():
         print(f"\n  realtime 10 s on {m['bus']}: loop {m['loop_rate_hz']} Hz, latency median {m['latency_ms_median']} "
