@@ -27,6 +27,10 @@ def _record_parser(sub) -> None:
     p.add_argument("--config", help="the firmware's controller TOML (default: the firmware's own)")
     p.add_argument("--resolved-config", metavar="FILE", help="a resolved configuration (JSON) as a runner writes it")
     p.add_argument("--program", help="the test program file being run: stored in the file's metadata")
+    p.add_argument("--profile", help="the rig's I/O profile (TOML, profiles/): its own DBC's sample and valve "
+                                     "frames (default: the bench DBC's)")
+    p.add_argument("--mode", choices=("realtime", "lockstep"), default="realtime",
+                   help="with --profile: how the firmware counts a rig's SYNC samples (default %(default)s)")
     p.add_argument("--cycle-mean-kn", type=float, help="the cycles' mean level [kN] (default: found from the force)")
     p.add_argument("--cycle-hysteresis-kn", type=float, help="the band a mean crossing must leave [kN] "
                                                              "(required with --cycle-mean-kn)")
@@ -89,6 +93,14 @@ def record(args) -> int:
     def fail(text):
         raise Usage(text)
 
+    from benchio.io_profile import load_profile_or_report
+    from daq.rig_samples import RigSampleReader
+
+    profile, ok = load_profile_or_report(args.profile, "daq record: ")
+    if not ok:
+        return 2
+    if profile is not None and profile.closed_by == "index":
+        profile = None  # the bench DBC's own frames (profiles/bench.toml)
     try:
         config = _config(args, fail)
         if (args.cycle_mean_kn is None) != (args.cycle_hysteresis_kn is None):
@@ -122,6 +134,8 @@ def record(args) -> int:
         "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "bus": args.bus,
         "dbc": DBC_PATH.name,
+        "rig_dbc": profile.dbc_path.name if profile is not None else "",
+        "profile": Path(args.profile).read_text(encoding="utf-8") if profile is not None else "",
         "configuration": resolved_config_json(config),
         "program": program_text,
         "program_file": args.program or "",
@@ -135,7 +149,8 @@ def record(args) -> int:
         bus.shutdown()
         print(f"daq record: error: --out {args.out}: {exc}", file=sys.stderr)
         return 2
-    node = RecorderNode(bus, Acquisition(config), writer, counter, all_cycles=args.all_cycles,
+    rig = None if profile is None else RigSampleReader(profile, dt=config.dt, lockstep=args.mode == "lockstep")
+    node = RecorderNode(bus, Acquisition(config, rig=rig), writer, counter, all_cycles=args.all_cycles,
                         flush_every_s=args.flush_every, duration_s=args.duration,
                         until_firmware_stops=args.until_firmware_stops)
     print(f"daq record: recording {args.bus} into {args.out}", file=sys.stderr)

@@ -9,6 +9,10 @@ Frames are decoded with their CRC checked and their alive counters not: the reco
 listener that may join late, and a sample lost on the bus shows as a gap in ``k``. A frame that
 fails is counted (``frame_errors``), never recorded. No clock is read: a row's time is its
 frame's bus timestamp.
+
+On a rig with its own DBC (an I/O profile: ``rig``), the samples and their commands are the rig's
+frames, counted as the firmware counts them (:class:`~daq.rig_samples.RigSampleReader`); the
+firmware's statuses and the bench PC's frames stay those of dbc/bench.dbc.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import math
 import can
 
 from daq.channels import AMPLITUDE_CONTROL_MODES
+from daq.rig_samples import RigFrame, RigSampleReader
 from dbc import BenchCodec, ControllerStatus, FrameError, SampleAssembler, ValveCommand
 from dbc.frames import (AmplitudeControl, LawAdaptation, ProgramStatus, SampleIndexUnwrapper, SensorForce, SensorHydraulic,
                         SensorMotion, readings_of)
@@ -33,10 +38,13 @@ class Acquisition:
 
     ``config``: the firmware's controller configuration (the areas and alpha of the feedback
     force F_L, eq 4.25; its ``feedback`` until a ControllerStatus says which one is active).
+    ``rig``: the reader of a rig's own sample and valve frames (None: the bench DBC's).
     """
 
-    def __init__(self, config: ControllerConfig, codec: BenchCodec | None = None):
+    def __init__(self, config: ControllerConfig, codec: BenchCodec | None = None,
+                 rig: RigSampleReader | None = None):
         self.codec = BenchCodec() if codec is None else codec
+        self.rig = rig
         self._feedback_config = {name: config.with_changes(feedback=name) for name in ("pressure", "cell")}
         self.feedback = config.feedback
         self._assembler = SampleAssembler()
@@ -53,6 +61,10 @@ class Acquisition:
 
     def add(self, msg: can.Message) -> list[tuple[str, tuple]]:
         self.frames += 1
+        if self.rig is not None:
+            rows = self._rig_frame(msg)
+            if rows is not None:
+                return rows
         try:
             frame = self.codec.decode(msg, check_counter=False)
         except FrameError:
@@ -82,6 +94,19 @@ class Acquisition:
             rows.append(self._sample_row(None))
         return rows
 
+    def _rig_frame(self, msg: can.Message) -> list[tuple[str, tuple]] | None:
+        """The rows of a rig's I/O frame; None if it is none (then it is the bench DBC's)."""
+        rig = self.rig
+        errors = rig.errors
+        kind = rig.add(msg)
+        self.frame_errors += rig.errors - errors
+        if kind is RigFrame.SAMPLE:
+            k, sample, t = rig.sample
+            return self._completed(k, t, sample)
+        if kind is RigFrame.COMMAND:
+            return self._command(rig.command[1])
+        return None if kind is RigFrame.OTHER else []
+
     def _sensor(self, frame, t: float) -> list[tuple[str, tuple]]:
         try:
             sample = self._assembler.add(frame)
@@ -90,7 +115,10 @@ class Acquisition:
             return []
         if sample is None:
             return []
-        k = self._unwrap_sample(sample.sample_index)
+        return self._completed(self._unwrap_sample(sample.sample_index), t, sample)
+
+    def _completed(self, k: int, t: float, sample) -> list[tuple[str, tuple]]:
+        """Sample k complete at bus time t: the row of the one before it, if still held."""
         self.newest_k = max(self.newest_k, k)
         rows = []
         if self._pending is not None:

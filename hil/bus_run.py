@@ -111,7 +111,8 @@ def _run_processes(scenario: Scenario, spec: BusSpec, mode: str, supply: float, 
             if record_path is not None:  # the bench PC's data acquisition, a listener of its own (daq/)
                 recorder_child = children.python("recorder", "daq", "record", "--bus", bus_arg, "--out",
                                                  str(record_path), "--resolved-config", str(resolved),
-                                                 "--program", scenario.reference.path, "--until-firmware-stops")
+                                                 "--program", scenario.reference.path, "--until-firmware-stops",
+                                                 "--mode", mode, *(["--profile", str(profile)] if profile else []))
                 _wait_for(lambda: "recording" in recorder_child.stderr_tail(), children, timeout=30.0,
                           what="the recorder to open the bus")
             fw_args = ["--bus", bus_arg, "--mode", mode, "--resolved-config", str(resolved), "--stats", fw_stats_path,
@@ -186,9 +187,6 @@ def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "loc
     n_samples = round(duration / dt)
     if n_samples < 1:
         raise RunError(f"duration {duration} s is shorter than one control period")
-    if record_path is not None and profile:
-        raise RunError("--record with --profile: the recorder decodes the bench DBC's frames only (not yet a "
-                       "rig's own)")
     FaultSchedule.from_cli(list(faults))  # refuse a bad --fault here, naming it
     if fault_file:
         FaultSchedule.from_toml(fault_file)

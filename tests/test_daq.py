@@ -326,3 +326,43 @@ def test_a_gap_in_the_samples_abandons_the_open_cycle_instead_of_counting_a_wron
     assert counter.abandoned == 1
     assert len(cycles) == 4  # 6 periods: the last one's closing crossing is past the end, one abandoned
     assert all(abs(c.amplitude - 30e3) < 1.0 for c in cycles)
+
+
+def test_on_a_rig_with_its_own_dbc_a_sync_sample_and_its_valve_frame_make_one_row_and_a_broken_frame_none():
+    """Acquisition with a RigSampleReader (the foreign rig: SYNC, um, kPa, mA, no spool monitor):
+    the readings in SI, v_p derived from x_p, x_v NaN, the answering command's u_v and enable;
+    a transducer frame of the wrong length is counted, never recorded; the statuses stay the bench's."""
+    from benchio.io_profile import load_profile
+    from daq.rig_samples import RigSampleReader
+    from dbc.rig_codec import RigCodec
+
+    profile = load_profile(ROOT / "profiles" / "foreign_rig.toml")
+    rig = RigCodec(profile)
+    acquisition = Acquisition(CONFIG, rig=RigSampleReader(profile, dt=DT, lockstep=False))
+    bench = BenchCodec()
+
+    def period(k: int, x_p: float, u_v: float) -> list[can.Message]:
+        readings = sample(k)
+        readings = TransducerSample(**{**{f: getattr(readings, f) for f in READINGS}, "x_p": x_p, "sample_index": k})
+        t = k * DT
+        msgs = [stamped(rig.sync(), t)] + [stamped(m, t + 1e-4) for m in rig.encode_inputs(readings)]
+        return msgs + [stamped(m, t + 3e-4) for m in rig.encode_command(u_v, True)]
+
+    rows = rows_of(acquisition, period(0, 0.012, 0.25) + period(1, 0.0121, -0.5))
+    samples = [row for table, row in rows if table == "samples"]
+    assert [r[column("samples", "k")] for r in samples] == [0, 1]
+    first, second = samples
+    assert first[column("samples", "p_a")] == pytest.approx(100e5, abs=1e3)  # kPa on the wire
+    assert second[column("samples", "x_p")] == pytest.approx(0.0121, abs=1e-6)  # um on the wire
+    assert math.isnan(second[column("samples", "x_v")])
+    assert first[column("samples", "v_p")] == 0.0 and second[column("samples", "v_p")] > 0.0  # x_p rose
+    assert second[column("samples", "u_v")] == pytest.approx(-0.5, abs=1e-3)
+    assert second[column("samples", "valve_enable")] == 1 and second[column("samples", "answered")] == 1
+    assert second[column("samples", "t")] == pytest.approx(DT + 1e-4)  # the completing frame's bus time
+    broken = period(2, 0.0122, 0.1)
+    broken[1] = stamped(can.Message(arbitration_id=broken[1].arbitration_id, data=bytes(broken[1].data)[:-1],
+                                    is_extended_id=False), broken[1].timestamp)
+    assert [table for table, _ in rows_of(acquisition, broken)] == []  # the sample never completed
+    assert acquisition.frame_errors == 1
+    table, row = acquisition.add(stamped(bench.encode_controller_status(status(f_ref=7e3)), 0.0025))[0]
+    assert table == "status" and row[column("status", "f_ref")] == pytest.approx(7e3)

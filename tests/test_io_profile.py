@@ -82,7 +82,9 @@ def test_every_cli_refuses_a_broken_profile_with_status_2_naming_the_key(tmp_pat
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     for argv in (["firmware_py", "--bus", "local:never-opened", "--profile", str(path)],
                  ["plant_sim", "serve", "--bus", "local:never-opened", "--profile", str(path)],
-                 ["hil", "sim", "pi-sine", "--profile", str(path)]):
+                 ["hil", "sim", "pi-sine", "--profile", str(path)],
+                 ["daq", "record", "--bus", "local:never-opened", "--out", str(tmp_path / "r.h5"), "--profile",
+                  str(path)]):
         done = subprocess.run([sys.executable, "-m", *argv], capture_output=True, text=True, env=env, timeout=60,
                               cwd=ROOT)
         assert done.returncode == 2, (argv, done.stderr)
@@ -237,3 +239,28 @@ def test_a_lockstep_bus_run_on_the_foreign_rig_equals_the_in_process_run(foreign
     m = result.metrics
     assert m["first_out"] == "none" and m["frame_errors"] == 0 and run_problems(m) == []
     assert result.plant_stats["sync_frames"] >= 400
+
+
+@pytest.mark.slow
+def test_the_bench_pcs_recorder_reads_the_foreign_rigs_own_frames_as_the_run_saw_them(foreign, tmp_path):
+    """hil run --record --profile: daq record decodes the rig's samples and valve frames (its DBC,
+    counted as the firmware counts SYNC samples) and the firmware's statuses (the bench DBC)."""
+    from daq.hdf5_recording import read_recording
+    from hil.bus_run import run_on_bus, run_problems
+
+    out = tmp_path / "rig.h5"
+    result = run_on_bus(get_scenario("comp1-sine"), bus=f"local:profile-rec-{os.getpid()}", mode="lockstep",
+                        duration_s=0.4, announce=lambda _: None, profile=str(FOREIGN), record_path=out)
+    assert run_problems(result.metrics) == []
+    rec = read_recording(out)
+    samples, trace = rec["samples"], result.trace
+    n = len(trace.t)
+    first = int(np.flatnonzero(samples["valve_enable"])[0])  # the trace starts at the loop's first sample
+    assert n == 400 and np.array_equal(samples["k"], np.arange(first + n))
+    for field in ("p_a", "p_b", "p_s", "x_p", "v_p", "f_cell"):  # v_p: derived from x_p as the firmware does
+        np.testing.assert_array_equal(samples[field][first:], getattr(trace, field), err_msg=field)
+    assert np.isnan(samples["x_v"]).all()  # the rig has no spool monitor
+    np.testing.assert_array_equal(samples["u_v"][first:], trace.u_v)
+    assert samples["answered"].all()
+    assert [int(x) for x in rec["events"]["state"]][-1] == 8  # the firmware's last status (STOPPED)
+    assert rec.metadata["rig_dbc"] == "foreign_rig.dbc" and rec.metadata["profile"] == FOREIGN.read_text()
