@@ -18,12 +18,15 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import example, given
+from hypothesis import strategies as st
 
 from plant_sim.model import (
     AIR_STIFFNESS_LOSS,
     MAX_SUBSTEPS,
     MIN_SUBSTEPS,
     constants_of,
+    make_constraints,
     make_derivatives,
     make_stiffness,
     null_pressures,
@@ -414,3 +417,32 @@ def test_a_small_spool_step_follows_the_closed_form_of_eq_4_11(bench, zeta_v):
         errors.append(abs(plant.state[0] - closed_form(k * plant.dt)))
     # RK4 with its sub-steps; measured 8.7e-8, 1.5e-7, 5.6e-7 (of a 0.01 step): bounds at 2x
     assert max(errors) <= {0.5: 1.8e-7, 1.0: 3.0e-7, 1.6: 1.2e-6}[zeta_v]
+
+
+# --- the hard limits ---------------------------------------------------------------------------
+
+def _travel_fraction():
+    """A position as a fraction of the travel: on a stop exactly (either one), beyond it, or between."""
+    return st.one_of(st.sampled_from([1.0, -1.0]), st.floats(-1.5, 1.5))
+
+
+@given(x_v=_travel_fraction(), v_v=st.floats(-100.0, 100.0), x_p=_travel_fraction(), v_p=st.floats(-2.0, 2.0))
+@example(x_v=1.0, v_v=0.3, x_p=1.0, v_p=0.2)  # on the stops, moving out: stopped dead
+@example(x_v=-1.0, v_v=-0.3, x_p=-1.0, v_p=-0.2)
+@example(x_v=-1.0, v_v=0.5, x_p=-1.0, v_p=0.5)  # on the stops, leaving them slowly: kept
+@example(x_v=1.0, v_v=-0.5, x_p=1.0, v_p=-0.5)
+def test_the_hard_limits_stop_motion_out_of_a_stop_and_keep_motion_away_from_it(bench, x_v, v_v, x_p, v_p):
+    """make_constraints' laws (its docstring): the spool within +-1 and the piston within +-L/2;
+    on a stop (or beyond it) no velocity out of it, a velocity away from it (or anywhere between
+    the stops) kept as it is, the spool's within its slew limit; chambers at least p_cav."""
+    c = constants_of(bench)
+    x_max, slew = c.half_stroke, c.slew_rate  # 0.35 m, 80 /s
+    x_p *= x_max
+    out = make_constraints(c)((x_v, v_v, x_p, v_p, c.p_cavitation - 1e3, 300e5))
+    assert -1.0 <= out[0] <= 1.0 and -x_max <= out[2] <= x_max
+    assert out[0] == min(max(x_v, -1.0), 1.0) and out[2] == min(max(x_p, -x_max), x_max)
+    v_v_limited = min(max(v_v, -slew), slew)
+    for x, v, v_out, stop in ((x_v, v_v_limited, out[1], 1.0), (x_p, v_p, out[3], x_max)):
+        outward = x >= stop and v > 0.0 or x <= -stop and v < 0.0
+        assert v_out == (0.0 if outward else v), (x, v, v_out)
+    assert out[4] == c.p_cavitation and out[5] == 300e5
