@@ -30,7 +30,8 @@ def _record_parser(sub) -> None:
     p.add_argument("--profile", help="the rig's I/O profile (TOML, profiles/): its own DBC's sample and valve "
                                      "frames (default: the bench DBC's)")
     p.add_argument("--mode", choices=("realtime", "lockstep"), default="realtime",
-                   help="with --profile: how the firmware counts a rig's SYNC samples (default %(default)s)")
+                   help="with --profile: the run's mode, for counting the rig's SYNC samples as the firmware does "
+                        "(lockstep: a SYNC sent again; real time: the answer window); default %(default)s")
     p.add_argument("--cycle-mean-kn", type=float, help="the cycles' mean level [kN] (default: found from the force)")
     p.add_argument("--cycle-hysteresis-kn", type=float, help="the band a mean crossing must leave [kN] "
                                                              "(required with --cycle-mean-kn)")
@@ -75,8 +76,10 @@ def _config(args, fail):
 
 def record(args) -> int:
     from benchio.bus_spec import open_node_bus
+    from benchio.io_profile import load_profile_or_report
     from benchio.realtime import die_with_parent
     from daq.acquisition import Acquisition
+    from daq.rig_samples import RigSampleReader
     from daq.cycle_counter import MeanCrossingCycleCounter
     from daq.hdf5_recording import RecordingWriter
     from daq.recorder_node import RecorderNode
@@ -93,9 +96,6 @@ def record(args) -> int:
     def fail(text):
         raise Usage(text)
 
-    from benchio.io_profile import load_profile_or_report
-    from daq.rig_samples import RigSampleReader
-
     profile, ok = load_profile_or_report(args.profile, "daq record: ")
     if not ok:
         return 2
@@ -103,6 +103,12 @@ def record(args) -> int:
         profile = None  # the bench DBC's own frames (profiles/bench.toml)
     try:
         config = _config(args, fail)
+        rig = None
+        if profile is not None:
+            try:
+                rig = RigSampleReader(profile, dt=config.dt, lockstep=args.mode == "lockstep")
+            except ValueError as exc:
+                fail(f"--profile {args.profile}: {exc}")
         if (args.cycle_mean_kn is None) != (args.cycle_hysteresis_kn is None):
             fail("--cycle-mean-kn and --cycle-hysteresis-kn go together")
         try:
@@ -134,8 +140,10 @@ def record(args) -> int:
         "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "bus": args.bus,
         "dbc": DBC_PATH.name,
-        "rig_dbc": profile.dbc_path.name if profile is not None else "",
         "profile": Path(args.profile).read_text(encoding="utf-8") if profile is not None else "",
+        "rig_dbc": profile.dbc_path.name if profile is not None else "",
+        "rig_dbc_text": profile.dbc_path.read_text(encoding="utf-8") if profile is not None else "",
+        "mode": args.mode if profile is not None else "",
         "configuration": resolved_config_json(config),
         "program": program_text,
         "program_file": args.program or "",
@@ -149,7 +157,6 @@ def record(args) -> int:
         bus.shutdown()
         print(f"daq record: error: --out {args.out}: {exc}", file=sys.stderr)
         return 2
-    rig = None if profile is None else RigSampleReader(profile, dt=config.dt, lockstep=args.mode == "lockstep")
     node = RecorderNode(bus, Acquisition(config, rig=rig), writer, counter, all_cycles=args.all_cycles,
                         flush_every_s=args.flush_every, duration_s=args.duration,
                         until_firmware_stops=args.until_firmware_stops)

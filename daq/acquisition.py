@@ -24,8 +24,8 @@ import can
 from daq.channels import AMPLITUDE_CONTROL_MODES
 from daq.rig_samples import RigFrame, RigSampleReader
 from dbc import BenchCodec, ControllerStatus, FrameError, SampleAssembler, ValveCommand
-from dbc.frames import (AmplitudeControl, LawAdaptation, ProgramStatus, SampleIndexUnwrapper, SensorForce, SensorHydraulic,
-                        SensorMotion, readings_of)
+from dbc.frames import (SAMPLE_INDEX_MODULO, AmplitudeControl, LawAdaptation, ProgramStatus, SampleIndexUnwrapper,
+                        SensorForce, SensorHydraulic, SensorMotion, readings_of)
 from dbc.vocabulary import BenchState, ProgramState
 from firmware_py.controller_config import ControllerConfig
 from firmware_py.force_loop import feedback_force
@@ -95,7 +95,8 @@ class Acquisition:
         return rows
 
     def _rig_frame(self, msg: can.Message) -> list[tuple[str, tuple]] | None:
-        """The rows of a rig's I/O frame; None if it is none (then it is the bench DBC's)."""
+        """The rows of a frame of the rig's I/O ([] for the bench DBC's sensor frames and
+        ValveCommand, which are not this rig's); None for any other frame (the bench DBC's statuses)."""
         rig = self.rig
         errors = rig.errors
         kind = rig.add(msg)
@@ -134,7 +135,7 @@ class Acquisition:
         return rows
 
     def _command(self, command: ValveCommand) -> list[tuple[str, tuple]]:
-        if self._pending is None or (self._pending[0] - command.sample_index) % (1 << 16) != 0:
+        if self._pending is None or (self._pending[0] - command.sample_index) % SAMPLE_INDEX_MODULO != 0:
             return []  # answers a sample already recorded (or one not seen)
         return [self._sample_row(command)]
 

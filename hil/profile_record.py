@@ -28,7 +28,7 @@ def read_profile_record(messages: list[can.Message], profile: IOProfile, *, dt: 
     for msg in messages:
         bits = frame_bits_worst_case(len(msg.data), extended=msg.is_extended_id)
         kind = reader.add(msg)
-        if kind is RigFrame.OTHER or kind is RigFrame.DRIVER:
+        if kind is not RigFrame.SAMPLE and kind is not RigFrame.COMMAND and kind is not RigFrame.LOOP:
             other_bits += bits
             continue
         loop_bits += bits
