@@ -300,6 +300,8 @@ def test_the_laminar_region_joins_the_turbulent_law_at_its_edge():
         want = signed_root(dp, lam)
         assert signed_sqrt(dp, lam) == pytest.approx(want, rel=1e-15, abs=0.0)
     assert signed_sqrt(lam, lam) == math.sqrt(lam) and signed_sqrt(-lam, lam) == -math.sqrt(lam)
+    # the edge is the turbulent law's: at 1 bar the laminar line's dp / sqrt(dp) is 1 ulp below it
+    assert signed_sqrt(1e5, 1e5) == math.sqrt(1e5) != 1e5 / math.sqrt(1e5)
     assert signed_sqrt(math.nextafter(lam, 0.0), lam) == pytest.approx(math.sqrt(lam), rel=1e-15)
 
 
@@ -393,6 +395,34 @@ def test_the_stiffness_look_ahead_takes_off_the_pressure_rate_and_at_a_stop_the_
     assert lam == pytest.approx(_the_chambers_decide(terms), rel=1e-12)
     without = make_stiffness(constants_of(bench))((0.3, 0.0, x_p, v_p, p_a, p_b), 0.3, p_s)
     assert lam > without  # the look-ahead only ever raises the estimate here
+
+
+@pytest.mark.parametrize("exactly", [False, True], ids=["within dt", "exactly at dt"])
+@pytest.mark.parametrize("stop", [1.0, -1.0], ids=["+L/2 (A the small chamber)", "-L/2 (B the small chamber)"])
+def test_the_look_ahead_onto_a_stop_takes_the_displacement_flow_off_the_small_chambers_drop(bench, stop, exactly):
+    """Slowly onto either end stop (0.026 m/s, reaching it within the period or exactly at its
+    end): each drop falls by dt |v_p| beta A / V, by some 20 bar in the small chamber, whose
+    term then decides; the drops stay turbulent, so the estimate depends on that fall."""
+    bench, p_s, dt, v = _chambers_stiffest(bench), 250e5, 4e-3, 0.026
+    v_p = stop * v
+    c = constants_of(bench)
+    x_p = stop * (c.half_stroke - 5e-5)
+    if exactly:
+        x_p = stop * c.half_stroke - v_p * dt
+        while x_p + v_p * dt != stop * c.half_stroke:
+            x_p = math.nextafter(x_p, stop * math.inf)
+    assert (x_p + v_p * dt) * stop >= c.half_stroke
+    p_a, p_b = 130e5, 120e5
+    lam = make_stiffness(c)((0.3, 0.0, x_p, v_p, p_a, p_b), 0.3, p_s, dt, (0.0,) * 6)
+    v_a, v_b = bench.v_a0 - x_p * bench.area_a, bench.v_b0 + x_p * bench.area_b
+    fall_a, fall_b = (dt * v * bench.beta * area / vol for area, vol in ((bench.area_a, v_a), (bench.area_b, v_b)))
+    drop_a = min(abs(p_s - p_a), abs(p_a - bench.p_t)) - fall_a
+    drop_b = min(abs(p_b - bench.p_t), abs(p_s - p_b)) - fall_b
+    small = fall_a if stop > 0 else fall_b
+    assert 10e5 < small < 40e5 and min(drop_a, drop_b) > 50.0 * bench.dp_laminar  # the fall counts, turbulent
+    terms = _docstring_terms(bench, opening=0.3, drop_a=drop_a, drop_b=drop_b, v_a=v_a, v_b=v_b)
+    assert max(terms, key=terms.get) == ("chamber A" if stop > 0 else "chamber B")
+    assert lam == pytest.approx(_the_chambers_decide(terms), rel=1e-12)
 
 
 @pytest.mark.parametrize("zeta_v", [0.5, 1.0, 1.6])
