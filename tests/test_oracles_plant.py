@@ -476,3 +476,68 @@ def test_the_hard_limits_stop_motion_out_of_a_stop_and_keep_motion_away_from_it(
         outward = x >= stop and v > 0.0 or x <= -stop and v < 0.0
         assert v_out == (0.0 if outward else v), (x, v, v_out)
     assert out[4] == c.p_cavitation and out[5] == 300e5
+
+
+# --- the limits inside the derivative (what RK4's stages see between the projections) -------
+
+def _spool_rate(bench, u_v: float, x_v: float, v_v: float) -> float:
+    """Eq 4.11 unlimited: omega_v^2 (u_v - x_v) - 2 zeta_v omega_v v_v [1/s^2]."""
+    return bench.omega_v**2 * (u_v - x_v) - 2.0 * bench.zeta_v * bench.omega_v * v_v
+
+
+@pytest.mark.parametrize("at_limit, wanted, kept", [
+    (+1, 0.5, False), (+1, -0.5, True), (-1, -0.5, False), (-1, 0.5, True), (+1, 3e3, False)])
+def test_at_the_slew_limit_the_spool_gains_no_speed_and_may_lose_it(bench, at_limit, wanted, kept):
+    """The spool at +-slew: an acceleration outward (even 0.5 /s^2) is 0, one inward is eq 4.11's."""
+    c = constants_of(bench)
+    v_v, u_v = at_limit * c.slew_rate, 0.2
+    x_v = u_v - (wanted + 2.0 * bench.zeta_v * bench.omega_v * v_v) / bench.omega_v**2
+    a_v = _spool_rate(bench, u_v, x_v, v_v)
+    assert a_v == pytest.approx(wanted, abs=1e-6)
+    d = make_derivatives(c)((x_v, v_v, 0.0, 0.0, 100e5, 100e5), u_v, 250e5, 0.0)
+    assert d[0] == v_v and d[1] == (a_v if kept else 0.0)
+
+
+@pytest.mark.parametrize("push, kept", [(0.5, False), (-0.5, True)], ids=["into the stop", "away from it"])
+def test_on_the_end_stop_the_piston_does_not_accelerate_into_it(bench, push, kept):
+    """At +L/2 at rest: the acceleration the forces give, 0.5 m/s^2 into the stop, is 0; away, kept."""
+    c = constants_of(bench)
+    state = (0.0, 0.0, c.half_stroke, 0.0, 100e5, 100e5)
+    f = make_derivatives(c)
+    free = f(state, 0.0, 250e5, 0.0)[3]
+    assert free < 0.0  # the specimen's spring pulls it back: unlimited
+    f_in = (push - free) * bench.mass
+    a_p = f(state, 0.0, 250e5, f_in)[3]
+    assert a_p == (pytest.approx(push, rel=1e-9) if kept else 0.0)
+
+
+@pytest.mark.parametrize("chamber", ["A", "B"])
+def test_a_chamber_at_the_cavitation_floor_falls_no_further_and_rises_at_once(bench, chamber):
+    """p at p_cav exactly (where the projection leaves it): a falling pressure's rate is 0; a
+    rising one, however small (a piston creeping at 0.1 nm/s, the valve closed: 0.2 Pa/s), is eqs 4.19-4.20's."""
+    b = bench.replace(p_cavitation=0.3 * BAR)
+    c = constants_of(b)
+    f = make_derivatives(c)
+    index, sign = (4, 1.0) if chamber == "A" else (5, -1.0)  # +v_p compresses A, -v_p compresses B
+    for v_p in (sign * 1e-10, -sign * 1e-10, -sign * 1e-3):
+        p = [100e5, 100e5]
+        p[index - 4] = c.p_cavitation
+        rate = f((0.0, 0.0, 0.0, v_p, *p), 0.0, 250e5, 0.0)[index]
+        area, volume = (b.area_a, b.v_a0) if chamber == "A" else (b.area_b, b.v_b0)
+        rising = b.beta / volume * abs(v_p) * area
+        if v_p * sign > 0.0:
+            assert rate == pytest.approx(rising, rel=1e-9) and 0.0 < rate < 1.0
+        else:
+            assert rate == 0.0
+
+
+@pytest.mark.parametrize("knee", [1.0, 50e5], ids=["1 Pa", "50 bar"])
+def test_the_pressure_dependent_bulk_modulus_is_its_formula_at_any_positive_knee(bench, knee):
+    """beta(p) = beta (1 - 0.99 exp(-p / knee)) (benchio.bench_file) in chamber A's rate, the
+    valve closed and the piston moving at 1 mm/s: dp_A/dt = beta(p_A) / V_A A_A v_p."""
+    b = bench.replace(beta_knee=knee)
+    c = constants_of(b)
+    for p_a in (0.5, 2.0 * knee):
+        rate = make_derivatives(c)((0.0, 0.0, 0.0, 1e-3, p_a, 100e5), 0.0, 250e5, 0.0)[4]
+        beta_p = b.beta * (1.0 - 0.99 * math.exp(-p_a / knee))
+        assert rate == pytest.approx(beta_p / b.v_a0 * b.area_a * 1e-3, rel=1e-12)
