@@ -82,8 +82,8 @@ def _sine(n, amplitude=0.3, hz=1.0):
     return [amplitude * math.sin(2.0 * math.pi * hz * k * 1e-3) for k in range(n)]
 
 
-def test_batch_of_copies_equals_the_single_bench(bench):
-    n_copies = 8
+@pytest.mark.parametrize("n_copies", [1, 8])
+def test_batch_of_copies_equals_the_single_bench(bench, n_copies):
     single = PlantSimulator(bench)
     batch = BatchPlant([bench] * n_copies)
     scale = (1.0, bench.slew_rate, bench.half_stroke, 1.0, bench.p_s, bench.p_s)
