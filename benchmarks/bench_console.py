@@ -63,6 +63,20 @@ def _window(url: str) -> dict:
             "rss_mb": b["max_rss_mb"]}
 
 
+def start_console(*args: str) -> tuple[subprocess.Popen, str]:
+    """``python -m hil console --sim --port 0 ARGS`` started; (its process, the address it serves)."""
+    proc = subprocess.Popen([sys.executable, "-m", "hil", "console", "--sim", "--port", "0", *args], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    while True:
+        line = proc.stdout.readline()
+        if not line:
+            proc.kill()
+            raise RuntimeError("the console did not start")
+        found = re.search(r"http://127\.0\.0\.1:\d+/", line)
+        if found:
+            return proc, found.group(0)
+
+
 def _browser(url: str):
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
@@ -81,17 +95,9 @@ def main() -> None:
         print("skipped: chromium and chromedriver are not installed (make test installs them)")
         return
     print(f"load average {os.getloadavg()[0]:.2f} (1 min) on {os.cpu_count()} CPUs")
-    proc = subprocess.Popen([sys.executable, "-m", "hil", "console", "--sim", "--port", "0"], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    proc, url = start_console()
     driver = None
     try:
-        url = None
-        while url is None:
-            line = proc.stdout.readline()
-            if not line:
-                raise RuntimeError("the console did not start")
-            found = re.search(r"http://127\.0\.0\.1:\d+/", line)
-            url = found.group(0) if found else None
         asyncio.run(_drive(url))
         time.sleep(2.0)
         alone = _window(url)

@@ -19,7 +19,6 @@ import argparse
 import asyncio
 import json
 import os
-import re
 import shutil
 import subprocess
 import sys
@@ -27,7 +26,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchmarks.bench_console import ROOT, _browser, _drive, _stats
+from benchmarks.bench_console import _browser, _drive, _stats, start_console
 
 WARM_UP_S = 300.0
 
@@ -73,19 +72,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"load average {os.getloadavg()[0]:.2f} (1 min) on {os.cpu_count()} CPUs; {args.duration_s:g} s; "
           f"browser: {'headless Chromium' if browser else 'none'}", flush=True)
     out_dir = Path(tempfile.mkdtemp(prefix="console-memory-"))
-    proc = subprocess.Popen([sys.executable, "-m", "hil", "console", "--sim", "--port", "0", "--out-dir", str(out_dir)],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    proc, url = start_console("--out-dir", str(out_dir))
     driver = None
     failed = []
     rows = []
     try:
-        url = None
-        while url is None:
-            line = proc.stdout.readline()
-            if not line:
-                raise RuntimeError("the console did not start")
-            found = re.search(r"http://127\.0\.0\.1:\d+/", line)
-            url = found.group(0) if found else None
         asyncio.run(_drive(url))
         view = asyncio.run(_send(url, {"action": "record", "on": True}))
         time.sleep(2.0)
