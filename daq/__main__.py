@@ -140,7 +140,7 @@ def record(args) -> int:
         "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "bus": args.bus,
         "dbc": DBC_PATH.name,
-        "profile": Path(args.profile).read_text(encoding="utf-8") if profile is not None else "",
+        "profile": profile.path.read_text(encoding="utf-8") if profile is not None else "",
         "rig_dbc": profile.dbc_path.name if profile is not None else "",
         "rig_dbc_text": profile.dbc_path.read_text(encoding="utf-8") if profile is not None else "",
         "mode": args.mode if profile is not None else "",

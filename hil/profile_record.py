@@ -15,6 +15,9 @@ from hil.bus_log import BusRecord
 from hil.busload import frame_bits_worst_case
 
 
+_LOOP_FRAMES = (RigFrame.SAMPLE, RigFrame.COMMAND, RigFrame.LOOP)  # their bits are the loop's
+
+
 def read_profile_record(messages: list[can.Message], profile: IOProfile, *, dt: float,
                         lockstep: bool = True) -> BusRecord:
     """Decode every recorded frame of a profile run (see the module docstring)."""
@@ -28,7 +31,7 @@ def read_profile_record(messages: list[can.Message], profile: IOProfile, *, dt: 
     for msg in messages:
         bits = frame_bits_worst_case(len(msg.data), extended=msg.is_extended_id)
         kind = reader.add(msg)
-        if kind is not RigFrame.SAMPLE and kind is not RigFrame.COMMAND and kind is not RigFrame.LOOP:
+        if kind not in _LOOP_FRAMES:
             other_bits += bits
             continue
         loop_bits += bits
