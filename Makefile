@@ -9,7 +9,7 @@ STAMP := $(VENV)/.installed-from-pyproject
 help:
 	@echo "make run    - set up .venv if needed, then the main job"
 	@echo "make test   - set up .venv (and the console's browser test tools) if needed, then the test suite"
-	@echo "make bench  - speed benchmarks (plant, control step)"
+	@echo "make bench  - benchmarks (plant, control step, bus, firmware, HIL, console, the machine's latency)"
 	@echo "make vcan   - create and bring up vcan0 (root, a kernel with the vcan module)"
 	@echo "make test-vcan - the SocketCAN tests: natively if vcan0 works, else in a QEMU VM"
 
@@ -50,8 +50,21 @@ browser-deps:
 	    || echo "apt-get could not install chromium: the browser test will skip"; \
 	else echo "chromium/chromedriver not installed (needs root and apt-get): the browser test will skip"; fi
 
-bench: $(STAMP)
+bench: $(STAMP) bench-deps
 	$(PY) -m benchmarks
+
+# cyclictest (Debian's rt-tests) for benchmarks/bench_machine.py: what the machine allows a 1 kHz
+# loop. Root and apt-get needed, else that benchmark skips, saying so.
+.PHONY: bench-deps
+bench-deps:
+	@if command -v cyclictest >/dev/null; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	  echo "installing rt-tests (apt) for cyclictest"; \
+	  { DEBIAN_FRONTEND=noninteractive apt-get install -y -qq rt-tests >/dev/null 2>&1 \
+	    || { apt-get update -qq >/dev/null 2>&1 && \
+	         DEBIAN_FRONTEND=noninteractive apt-get install -y -qq rt-tests >/dev/null; }; } \
+	    || echo "apt-get could not install rt-tests: bench_machine will skip"; \
+	else echo "cyclictest not installed (needs root and apt-get): bench_machine will skip"; fi
 
 # SocketCAN for HIL on a Linux PC. Needs root and a kernel with CAN (many containers, WSL and
 # this project's CI machine have none: then the HIL runs use the fallback bus).

@@ -3,7 +3,9 @@
 :func:`realtime_setup` does what a real-time loop on Linux needs, each step where permitted,
 and says what it got (a node prints the line): mlockall(MCL_CURRENT | MCL_FUTURE) so that no
 page fault lands in a period; SCHED_FIFO at a configurable priority (root or CAP_SYS_NICE;
-else a negative nice value, else normal priority); an optional CPU pin. :func:`no_gc_pauses`
+else a negative nice value, else normal priority); an optional CPU pin; the CPU kept awake between
+periods (benchio/cpu_awake.py: cpu_dma_latency 0, and an idle poller where an idle CPU would
+halt and wake late, as in a virtual machine). :func:`no_gc_pauses`
 freezes and disables the cyclic garbage collector for the loop. :func:`sleep_until` sleeps to an
 absolute CLOCK_MONOTONIC deadline (clock_nanosleep TIMER_ABSTIME), so periods do not drift.
 :func:`die_with_parent` makes a child end when the process that started it dies (a ``kill -9``
@@ -43,18 +45,29 @@ class RealtimeReport:
     policy: str  # "SCHED_FIFO 50", "nice -10", "normal"
     cpu: int | None
     notes: tuple[str, ...]
+    awake: str = ""  # benchio.cpu_awake.AwakeReport, in words
 
     def __str__(self) -> str:
         parts = [f"memory {'locked' if self.memory_locked else 'not locked'}", self.policy,
                  f"pinned to CPU {self.cpu}" if self.cpu is not None else "not pinned"]
+        if self.awake:
+            parts.append(self.awake)
         return "real time: " + ", ".join(parts) + ("; " + "; ".join(self.notes) if self.notes else "")
 
 
 def realtime_setup(*, priority: int = DEFAULT_PRIORITY, cpu: int | None = None, lock_memory: bool = True,
-                   fifo: bool = True) -> RealtimeReport:
-    """Lock memory, take SCHED_FIFO at ``priority`` (1..99), pin to ``cpu``; each where
-    permitted. Never raises for a refusal: the report says what was refused and why."""
+                   fifo: bool = True, idle_poller: str | None = "auto") -> RealtimeReport:
+    """Lock memory, take SCHED_FIFO at ``priority`` (1..99), pin to ``cpu``, keep the CPU awake
+    (``idle_poller``: auto / on / off, see benchio.cpu_awake; None: leave the CPU as it is); each
+    where permitted. Never raises for a refusal: the report says what was refused and why."""
+    if fifo and not 1 <= priority <= 99:
+        raise ValueError(f"SCHED_FIFO priority must be 1..99, got {priority}")
     notes: list[str] = []
+    awake = ""
+    if idle_poller is not None:  # first: its pollers start at normal priority, not at this node's
+        from benchio.cpu_awake import keep_cpu_awake
+
+        awake = str(keep_cpu_awake({cpu} if cpu is not None else None, mode=idle_poller))
     locked = False
     if lock_memory:
         if _libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
@@ -63,8 +76,6 @@ def realtime_setup(*, priority: int = DEFAULT_PRIORITY, cpu: int | None = None, 
             notes.append(f"mlockall refused ({os.strerror(ctypes.get_errno())}; raise RLIMIT_MEMLOCK or run as root)")
     policy = "normal priority"
     if fifo:
-        if not 1 <= priority <= 99:
-            raise ValueError(f"SCHED_FIFO priority must be 1..99, got {priority}")
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
             policy = f"SCHED_FIFO {priority}"
@@ -83,7 +94,7 @@ def realtime_setup(*, priority: int = DEFAULT_PRIORITY, cpu: int | None = None, 
             pinned = cpu
         except (OSError, ValueError) as exc:
             notes.append(f"cannot pin to CPU {cpu} ({exc})")
-    return RealtimeReport(memory_locked=locked, policy=policy, cpu=pinned, notes=tuple(notes))
+    return RealtimeReport(memory_locked=locked, policy=policy, cpu=pinned, notes=tuple(notes), awake=awake)
 
 
 @contextlib.contextmanager

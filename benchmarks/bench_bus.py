@@ -9,6 +9,11 @@ before ``send``; the receiver subtracts it from the same clock just after ``recv
 both directions. Throughput: a burst of frames with at most ``WINDOW`` un-acknowledged (so a
 receiver that lags never overflows a queue), timed from the first send to the final count. The
 buses take turns in ROUNDS rounds, each against a fresh echo process.
+
+Each bus is measured twice: with both ends at normal priority, and as the real-time nodes use it
+(``, real time``): both ends in processes of their own with the nodes' set-up
+(benchio.realtime.realtime_setup: memory locked, SCHED_FIFO 50, pinned to CPUs 0 and 1, the CPUs
+kept awake as the nodes keep them). The goal is judged on the real-time rows.
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ WARMUP, PINGS, PERIOD_S = 200, 1000, 1e-3  # per round
 FRAMES, WINDOW, ACK_EVERY = 10_000, 1000, 100  # per round
 REPLY_TIMEOUT_S = 2.0
 GOAL_P99_US, GOAL_RATIO = 150.0, 3.0
+RT_PRIORITY, PING_CPU, ECHO_CPU = 50, 0, 1  # the real-time rows: as hil runs the plant and the firmware
 
 
 @dataclass(frozen=True)
@@ -45,6 +51,10 @@ class Target:
     interface: str
     channel: str
     kwargs: tuple[tuple[str, str], ...] = ()
+    realtime: bool = False  # both ends as the real-time nodes run (see the module docstring)
+
+    def in_real_time(self) -> "Target":
+        return Target(f"{self.label}, real time", self.interface, self.channel, self.kwargs, True)
 
     def open(self) -> can.BusABC:
         bus = can.Bus(interface=self.interface, channel=self.channel, **dict(self.kwargs))
@@ -80,8 +90,16 @@ def _value(msg: can.Message) -> int:
     return int.from_bytes(msg.data[:8], "little")
 
 
+def _as_node(target: Target, cpu: int) -> None:
+    if target.realtime:
+        from benchio.realtime import realtime_setup
+
+        realtime_setup(priority=RT_PRIORITY, cpu=cpu)
+
+
 def _echo(target: Target, conn) -> None:
     """The second process: answers pings with pongs, counts and acknowledges data frames."""
+    _as_node(target, ECHO_CPU)
     bus = target.open()
     conn.send("ready")
     one_way_ns, received, pong = [], 0, _frame(PONG)
@@ -153,26 +171,50 @@ def _throughput(bus: can.BusABC) -> tuple[float, int]:
     return time.perf_counter() - t0, (_value(count) if count is not None else 0)
 
 
+def _ping_and_burst(target: Target) -> tuple[list[float], float, int]:
+    """This side of a round: (one-way ns of the pongs, burst seconds, frames counted)."""
+    bus = target.open()
+    try:
+        back_ns = _ping_pong(bus)
+        seconds, received = _throughput(bus)
+    finally:
+        bus.shutdown()
+    return back_ns, seconds, received
+
+
+def _pinger(target: Target, conn) -> None:
+    """The first side in a process of its own (a real-time round): set up as a node, then measure."""
+    _as_node(target, PING_CPU)
+    conn.send(_ping_and_burst(target))
+
+
 def measure(target: Target, result: Result) -> None:
-    """One round of both tests between this process and a fresh echo process on ``target``."""
+    """One round of both tests between a fresh echo process on ``target`` and this process (a
+    real-time round: a fresh process of its own)."""
     context = multiprocessing.get_context("spawn")
     ours, theirs = context.Pipe()
     echo = context.Process(target=_echo, args=(target, theirs), daemon=True)
     echo.start()
+    pinger = None
     try:
         if not ours.poll(30) or ours.recv() != "ready":
             raise RuntimeError("the echo process did not open the bus")
-        bus = target.open()
-        try:
-            back_ns = _ping_pong(bus)
-            seconds, received = _throughput(bus)
-        finally:
-            bus.shutdown()
+        if target.realtime:
+            mine, its = context.Pipe()
+            pinger = context.Process(target=_pinger, args=(target, its), daemon=True)
+            pinger.start()
+            if not mine.poll(120):
+                raise RuntimeError("the measuring process did not finish")
+            back_ns, seconds, received = mine.recv()
+        else:
+            back_ns, seconds, received = _ping_and_burst(target)
         forth_ns = ours.recv() if ours.poll(10) else []
     finally:
-        echo.join(10)
-        if echo.is_alive():
-            echo.kill()
+        for process in (pinger, echo):
+            if process is not None:
+                process.join(10)
+                if process.is_alive():
+                    process.kill()
     result.one_way_us += [ns * 1e-3 for ns in forth_ns + back_ns]
     result.seconds += seconds
     result.sent += FRAMES
@@ -185,7 +227,7 @@ def _quantile(values: list[float], q: float) -> float:
 
 def _row(label: str, r: Result) -> str:
     v = sorted(r.one_way_us) or [float("nan")]
-    return (f"{label:22s} {len(r.one_way_us):6d} {_quantile(v, 0.5):9.1f} {_quantile(v, 0.99):8.1f} "
+    return (f"{label:33s} {len(r.one_way_us):6d} {_quantile(v, 0.5):9.1f} {_quantile(v, 0.99):8.1f} "
             f"{_quantile(v, 0.999):9.1f} {v[-1]:8.1f} {r.frames_per_s:10.0f} {r.received:6d}/{r.sent}")
 
 
@@ -209,28 +251,30 @@ def _targets(local_dir: str, server_url: str | None) -> list[Target]:
         targets.append(Target("socketcan vcan0", "socketcan", "vcan0"))
     else:
         print(f"socketcan vcan0: absent ({why})")
-    return targets
+    return targets + [target.in_real_time() for target in targets]
 
 
 def _summary(results: dict[str, Result]) -> None:
     def p99(label: str) -> float:
         return _quantile(sorted(results[label].one_way_us), 0.99)
 
-    local, remote = results.get("local"), results.get("python-can-remote")
-    if local is None or not local.one_way_us:
-        print("goal not judged: the local bus was not measured")
-        return
-    if remote is not None and remote.one_way_us:
-        for q, name in ((0.5, "median"), (0.99, "p99"), (0.999, "p99.9")):
-            ratio = _quantile(sorted(remote.one_way_us), q) / _quantile(sorted(local.one_way_us), q)
-            print(f"remote / local one-way {name}: {ratio:.1f}x")
-        print(f"local / remote frames/s: {local.frames_per_s / remote.frames_per_s:.1f}x")
-        ratio_ok = p99("python-can-remote") / p99("local") >= GOAL_RATIO
-    else:
-        ratio_ok = False
-    met = p99("local") <= GOAL_P99_US and ratio_ok
-    print(f"goal: local one-way p99 <= {GOAL_P99_US:.0f} µs and >= {GOAL_RATIO:.0f}x better than "
-          f"python-can-remote: {'met' if met else 'NOT met'} (local p99 {p99('local'):.1f} µs)")
+    for suffix in ("", ", real time"):
+        local, remote = results.get("local" + suffix), results.get("python-can-remote" + suffix)
+        if local is None or not local.one_way_us:
+            print(f"goal not judged: the local bus{suffix} was not measured")
+            continue
+        if remote is not None and remote.one_way_us:
+            for q, name in ((0.5, "median"), (0.99, "p99"), (0.999, "p99.9")):
+                ratio = _quantile(sorted(remote.one_way_us), q) / _quantile(sorted(local.one_way_us), q)
+                print(f"remote / local one-way {name}{suffix}: {ratio:.1f}x")
+            print(f"local / remote frames/s{suffix}: {local.frames_per_s / remote.frames_per_s:.1f}x")
+            ratio_ok = p99("python-can-remote" + suffix) / p99("local" + suffix) >= GOAL_RATIO
+        else:
+            ratio_ok = False
+        met = p99("local" + suffix) <= GOAL_P99_US and ratio_ok
+        print(f"goal{' (judged here)' if suffix else ' (normal priority: not judged)'}: local one-way p99 <= "
+              f"{GOAL_P99_US:.0f} µs and >= {GOAL_RATIO:.0f}x better than python-can-remote: "
+              f"{'met' if met else 'NOT met'} (local{suffix} p99 {p99('local' + suffix):.1f} µs)")
 
 
 def main() -> None:
@@ -253,7 +297,7 @@ def main() -> None:
                     measure(target, results[target.label])
                 except (OSError, RuntimeError, can.CanError) as exc:
                     print(f"{target.label}: a round failed: {exc}")
-        print(f"{'bus':22s} {'n':>6s} {'median µs':>9s} {'p99 µs':>8s} {'p99.9 µs':>9s} {'max µs':>8s} "
+        print(f"{'bus':33s} {'n':>6s} {'median µs':>9s} {'p99 µs':>8s} {'p99.9 µs':>9s} {'max µs':>8s} "
               f"{'frames/s':>10s} {'counted':>13s}")
         for label, result in results.items():
             print(_row(label, result))

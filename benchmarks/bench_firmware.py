@@ -39,8 +39,11 @@ REALTIME_S = 10.0
 # The replay, as a script that also runs against the baseline tree (only APIs both have).
 _REPLAY = r'''
 import gc, hashlib, io, json, pickle, sys, time
-config, frames, sleep_s, defer = pickle.load(open(sys.argv[1], "rb"))
+scenario, frames, sleep_s, defer = pickle.load(open(sys.argv[1], "rb"))
 from dbc import BenchCodec
+from hil.closed_loop import controller_config_for
+from hil.scenarios import get_scenario
+config = controller_config_for(get_scenario(scenario))  # each tree's own config (its classes differ)
 from dbc.frames import SensorForce, SensorHydraulic
 from firmware_py.frame_io import FirmwareFrames
 codec = BenchCodec()
@@ -76,10 +79,9 @@ def _stats(times: list[float]) -> tuple[float, float, float]:
 
 
 def _recorded():
-    """(config, the frames the firmware received) of an in-process ff-sine run."""
+    """The frames the firmware received in an in-process ff-sine run."""
     from dbc import BenchCodec, BenchCommand, BenchReference
     from dbc.frames import SENSOR_FRAME_TYPES
-    from hil.closed_loop import controller_config_for
     from hil.in_process import run_scenario
     from hil.scenarios import get_scenario
 
@@ -87,7 +89,7 @@ def _recorded():
     run = run_scenario(scenario, duration_s=RECORD_S, record_frames=True)
     codec = BenchCodec()
     ids = {codec.frame_id(t) for t in (*SENSOR_FRAME_TYPES, BenchCommand, BenchReference)}
-    return controller_config_for(scenario), [m for m in run.frames if m.arbitration_id in ids]
+    return [m for m in run.frames if m.arbitration_id in ids]
 
 
 def _baseline_tree(tmp: str) -> str | None:
@@ -155,7 +157,7 @@ def _row(label: str, figures, reference=None) -> str:
 def main() -> None:
     load = os.getloadavg()
     print(f"firmware processing per sample [µs], load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
-    config, frames = _recorded()
+    frames = _recorded()
     with tempfile.TemporaryDirectory(prefix="bench-firmware-") as tmp:
         baseline = _baseline_tree(tmp)
         print(f"\n(a) in process: {RECORD_S:g} s of ff-sine replayed; on_message of the 3 sensor frames of a sample")
@@ -163,7 +165,7 @@ def main() -> None:
         for sleep_s, what in ((0.0, "hot"), (1e-3, "1 ms sleep between samples")):
             inputs = os.path.join(tmp, "inputs.pickle")
             with open(inputs, "wb") as handle:
-                pickle.dump((config, frames, sleep_s, True), handle)
+                pickle.dump(("ff-sine", frames, sleep_s, True), handle)
             now = _replay(str(ROOT), inputs, tmp)
             before = _replay(baseline, inputs, tmp) if baseline else None
             ref = _stats(before["times"]) if before else None
@@ -171,7 +173,8 @@ def main() -> None:
                 print(_row(f"before ({BASELINE_REF}), {what}", ref))
             print(_row(f"now, {what}", _stats(now["times"]), ref))
             if before and (now["digest"], now["frames"]) != (before["digest"], before["frames"]):
-                print("  !! the answers differ from the baseline's")
+                print(f"  (the answers differ from the baseline's: the control law and the frames have changed since "
+                      f"{BASELINE_REF}; each tree runs its own ff-sine configuration)")
         print(f"\ndecode of the 3 sensor frames of a sample{'':<4} {'median':>8} {'p99':>8} {'max':>9}   "
               f"ratio to cantools")
         rows = _decode_times(frames)

@@ -7,6 +7,7 @@ import os
 import sys
 
 from firmware_py.controller_config import DEFAULT_CONTROLLER_CONFIG, ConfigError, load_controller_config
+from benchio.cpu_awake import IDLE_POLLER_MODES
 from firmware_py.node import HOT_MARGIN_S
 
 
@@ -54,6 +55,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--fixed-point", action="store_true", help="the integer control law")
     parser.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority in real time (1..99)")
     parser.add_argument("--cpu", type=int, help="pin the loop to this CPU (real time)")
+    parser.add_argument("--idle-poller", choices=IDLE_POLLER_MODES, default="auto",
+                        help="real time: keep the CPU from halting between periods with a spinning process of the idle "
+                             "class (auto: only in a virtual machine without a cpuidle driver, where a halted vCPU "
+                             "wakes late; benchio/cpu_awake.py; default %(default)s)")
     parser.add_argument("--hot-margin-us", type=float, default=HOT_MARGIN_S * 1e6,
                         help="real time: poll the bus without sleeping from this long before a sample is due "
                              "(0: always wait in the bus; default %(default)g)")
@@ -137,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
         return status
     if args.mode == "realtime":
         try:
-            print(f"firmware: {realtime_setup(priority=args.priority, cpu=args.cpu)}", file=sys.stderr)
+            print(f"firmware: {realtime_setup(priority=args.priority, cpu=args.cpu, idle_poller=args.idle_poller)}", file=sys.stderr)
         except ValueError as exc:
             print(f"firmware: error: --priority: {exc}", file=sys.stderr)
             return 2

@@ -31,6 +31,7 @@ import can
 import numpy as np
 
 from benchio.bus_spec import BusSpec, open_bus, parse_bus, socketcan_status
+from benchio.cpu_awake import check_idle_poller_mode
 from dbc import BenchCodec, BenchCommand, BenchReference
 from firmware_py.controller_config import ControllerConfig
 from firmware_py.resolved_config import write_resolved_config
@@ -90,13 +91,16 @@ def _pending(recorder: BusRecorder) -> bool:
 def _run_processes(scenario: Scenario, spec: BusSpec, mode: str, supply: float, n_samples: int,
                    fixed_point: bool, recorder: BusRecorder, command: BenchCommand,
                    reference: BenchReference, faults: list[str], seed: int, cfg: ControllerConfig,
-                   profile: str | None = None, record_path: str | None = None) -> tuple[dict, dict]:
+                   profile: str | None = None, record_path: str | None = None,
+                   idle_poller: str = "auto") -> tuple[dict, dict]:
     """Start recorder, firmware, bench PC and plant; run; stop them all. (plant stats, firmware stats)."""
     dt = cfg.dt
     # Real time on a 2-core bench PC: firmware and plant each on a core of its own (the runner,
     # a normal-priority process, takes what is left); both poll the bus without sleeping shortly
     # before their deadlines (their defaults). The figures: benchmarks/bench_hil.py.
-    realtime_firmware_args, realtime_plant_args = ("--cpu", "1"), ("--cpu", "0")
+    # Each keeps its CPU awake between periods as --idle-poller says (benchio/cpu_awake.py).
+    awake = ("--idle-poller", idle_poller)
+    realtime_firmware_args, realtime_plant_args = ("--cpu", "1", *awake), ("--cpu", "0", *awake)
     with ProcessGroup() as children:
         notifier = rec_bus = bench_pc = None
         try:
@@ -178,8 +182,11 @@ def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "loc
                duration_s: float | None = None, supply_pa: float | None = None, law: str | None = None,
                fixed_point: bool = False, log_path: Path | str | None = None, faults: list[str] = (),
                fault_file: str | None = None, seed: int = 0, announce=print,
-               profile: str | None = None, record_path: Path | str | None = None) -> BusRunResult:
-    """Run ``scenario`` with firmware and plant as processes on a bus; see the module docstring."""
+               profile: str | None = None, record_path: Path | str | None = None,
+               idle_poller: str = "auto") -> BusRunResult:
+    """Run ``scenario`` with firmware and plant as processes on a bus; see the module docstring.
+    ``idle_poller`` (real time): the nodes' --idle-poller (auto, on, off; benchio/cpu_awake.py)."""
+    check_idle_poller_mode(idle_poller)
     supply = scenario.supply_pa if supply_pa is None else float(supply_pa)
     cfg = controller_config_for(scenario, law=law, supply_pa=supply)
     dt = cfg.dt
@@ -202,7 +209,7 @@ def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "loc
                                                                       if fault_file else [])
         plant_stats, fw_stats = _run_processes(scenario, spec, mode, supply, n_samples, fixed_point, recorder,
                                                command, reference, fault_args, seed, cfg, profile,
-                                               None if record_path is None else str(record_path))
+                                               None if record_path is None else str(record_path), idle_poller)
     finally:
         signal.signal(signal.SIGTERM, previous_term)
     if profile:

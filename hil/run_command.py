@@ -6,8 +6,9 @@ import argparse
 import math
 import sys
 
-from hil.run_arguments import add_fault_arguments, add_scenario_arguments, checked_scenario, fault_lines, outcome
 from benchio.bench_file import BAR
+from benchio.cpu_awake import IDLE_POLLER_MODES
+from hil.run_arguments import add_fault_arguments, add_scenario_arguments, checked_scenario, fault_lines, outcome
 
 DEFAULT_SCENARIO = "ff-sine"
 _LOG_SUFFIXES = (".log", ".blf", ".asc")
@@ -19,6 +20,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="auto (vcan0 if up, else a fresh channel of the local bus), socketcan:CHANNEL, "
                              "local:CHANNEL or remote:URL")
     parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    parser.add_argument("--idle-poller", choices=IDLE_POLLER_MODES, default="auto",
+                        help="real time: how the firmware and the plant keep their CPUs from halting between "
+                             "periods (auto: an idle-class spinning process only in a virtual machine without a "
+                             "cpuidle driver; benchio/cpu_awake.py; default %(default)s)")
     parser.add_argument("--duration", type=float, help="run length [s] (default: the scenario's)")
     parser.add_argument("--json", help="write the metrics here")
     parser.add_argument("--log", help="record every frame here: candump .log, .blf or .asc by the suffix")
@@ -94,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
                             supply_pa=supply_pa, law=args.controller, fixed_point=args.fixed_point,
                             log_path=args.log, faults=args.fault, fault_file=args.fault_file, seed=args.seed,
                             profile=args.profile if args.loaded_profile is not None else None,
-                            record_path=args.record)
+                            record_path=args.record, idle_poller=args.idle_poller)
     except (BusConfigError, ConfigError, BenchFileError, FaultScheduleError) as exc:
         return _fail(str(exc))
     except can.CanError as exc:

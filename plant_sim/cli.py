@@ -7,6 +7,7 @@ import os
 import sys
 
 from benchio.bench_file import BAR, DEFAULT_BENCH, BenchFileError, load_bench, parse_plant_factors, with_factors
+from benchio.cpu_awake import IDLE_POLLER_MODES
 
 
 def _bench_argument(parser: argparse.ArgumentParser) -> None:
@@ -160,7 +161,7 @@ def _serve_command(args: argparse.Namespace) -> int:
 
         io = ProfileBenchIO(plant, profile, faults=injector, realtime=realtime)
     if realtime:
-        report = realtime_setup(priority=args.priority, cpu=args.cpu)
+        report = realtime_setup(priority=args.priority, cpu=args.cpu, idle_poller=args.idle_poller)
         io.stats.realtime = str(report)
         print(f"plant: {report}", file=sys.stderr)
     if args.fault_inbox and profile is not None:
@@ -224,6 +225,10 @@ def build_parser() -> argparse.ArgumentParser:
                             "repeatable")
     serve.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority in real time (1..99)")
     serve.add_argument("--cpu", type=int, help="pin the plant to this CPU (real time)")
+    serve.add_argument("--idle-poller", choices=IDLE_POLLER_MODES, default="auto",
+                       help="real time: keep the CPU from halting between periods with a spinning process of the idle "
+                            "class (auto: only in a virtual machine without a cpuidle driver, where a halted vCPU "
+                            "wakes late; benchio/cpu_awake.py; default %(default)s)")
     serve.add_argument("--hot-margin-us", type=float, default=150.0,
                        help="real time: poll the bus without sleeping from this long before each deadline "
                             "(0: sleep up to it; default %(default)g)")

@@ -195,11 +195,12 @@ def test_realtime_setup_reports_what_it_got():
     done = _child("""
         import json
         from benchio.realtime import realtime_setup
-        r = realtime_setup(priority=10, cpu=0)
+        r = realtime_setup(priority=10, cpu=0, idle_poller="off")
         print(json.dumps([r.memory_locked, r.policy, r.cpu, list(r.notes), str(r)]))
     """)
     assert done.returncode == 0, done.stderr
     locked, policy, cpu, notes, line = json.loads(done.stdout)
+    assert "no idle poller" in line and "idle poller off" in line
     assert locked == (not any(n.startswith("mlockall refused") for n in notes))
     assert (policy == "SCHED_FIFO 10") == (not any(n.startswith("SCHED_FIFO refused") for n in notes))
     assert (cpu == 0) == (not any(n.startswith("cannot pin") for n in notes))
@@ -220,7 +221,7 @@ def test_realtime_setup_never_raises_for_a_refusal(monkeypatch):
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
     monkeypatch.setattr(os, "nice", refuse)
     monkeypatch.setattr(os, "sched_setaffinity", refuse)
-    report = realtime_setup(priority=42, cpu=3)
+    report = realtime_setup(priority=42, cpu=3, idle_poller=None)
     assert report == RealtimeReport(memory_locked=False, policy="normal priority", cpu=None, notes=report.notes)
     assert [n.split(" ")[0] for n in report.notes] == ["mlockall", "SCHED_FIFO", "cannot"]
     assert str(report).startswith("real time: memory not locked, normal priority, not pinned; mlockall refused")
