@@ -5,8 +5,12 @@ it, so the pace of its samples is the loop's measure here), the seed sine playin
 law; then, side by side in this run, WINDOW_S seconds with no browser attached and WINDOW_S
 seconds with headless Chromium showing the page: the console's CPU use (its own process), the
 samples per second of wall time, and the firmware's per-sample processing time (LoopTiming).
-Real time is not measured here: on this project's 2-core VM a real-time HIL run does not hold
-its loop even without a console (make bench, bench_hil); the lockstep pace is the fair measure.
+Then the same two windows with the bench in real time (``--mode realtime``: 1 kHz on the wall
+clock, plant and firmware SCHED_FIFO on a CPU each, the console a normal process on either): the
+firmware's processing time and deadline misses (its LoopTiming, cumulative since it started) are
+the loop's measure there, and a fault latched in a window is printed with it (on a machine that
+stalls its vCPUs for milliseconds, make bench's bench_machine, the real-time loop may not hold
+with or without a browser: such a window is marked FAILED, never taken for a figure).
 """
 
 from __future__ import annotations
@@ -60,7 +64,8 @@ def _window(url: str) -> dict:
     wall = b["wall_s"] - a["wall_s"]
     return {"cpu_percent": 100 * (b["cpu_s"] - a["cpu_s"]) / wall, "samples_per_s": (b["samples"] - a["samples"]) / wall,
             "updates_per_s": (b["updates_sent"] - a["updates_sent"]) / wall, "timing": b["firmware_timing"],
-            "rss_mb": b["max_rss_mb"]}
+            "timing_before": a["firmware_timing"], "rss_mb": b["max_rss_mb"], "state": b["state"],
+            "first_out": b["first_out"]}
 
 
 def start_console(*args: str) -> tuple[subprocess.Popen, str]:
@@ -90,12 +95,9 @@ def _browser(url: str):
     return driver
 
 
-def main() -> None:
-    if not (shutil.which("chromium") and shutil.which("chromedriver")):
-        print("skipped: chromium and chromedriver are not installed (make test installs them)")
-        return
-    print(f"load average {os.getloadavg()[0]:.2f} (1 min) on {os.cpu_count()} CPUs")
-    proc, url = start_console()
+def _side_by_side(*console_args: str) -> tuple[dict, dict]:
+    """(the window without a browser, the window with headless Chromium) of one console --sim."""
+    proc, url = start_console(*console_args)
     driver = None
     try:
         asyncio.run(_drive(url))
@@ -109,12 +111,35 @@ def main() -> None:
             driver.quit()
         proc.terminate()
         proc.wait(timeout=20)
-    print(f"console --sim, lockstep, seed sine under ff; {WINDOW_S:g} s each, side by side")
-    print(f"{'':22s} {'console CPU':>12s} {'samples/s':>10s} {'updates/s':>10s} {'fw p99 µs':>10s} {'fw max µs':>10s}")
+    return alone, watched
+
+
+def _misses(w: dict) -> str:
+    """The firmware's deadline misses inside the window (LoopTiming counts them since it started)."""
+    a, b = w["timing_before"] or {}, w["timing"] or {}
+    if "deadline_misses" not in a or "deadline_misses" not in b:
+        return "-"
+    return str(b["deadline_misses"] - a["deadline_misses"])
+
+
+def _table(mode: str, alone: dict, watched: dict) -> None:
+    print(f"console --sim --mode {mode}, seed sine under ff; {WINDOW_S:g} s each, side by side")
+    print(f"{'':22s} {'console CPU':>12s} {'samples/s':>10s} {'updates/s':>10s} {'fw p99 µs':>10s} {'fw max µs':>10s} "
+          f"{'misses':>7s}  state at the end")
     for name, w in (("no browser", alone), ("headless Chromium", watched)):
         t = w["timing"] or {}
+        state = w["state"] if w["state"] == "active" else f"{w['state']}, first-out {w['first_out']}: FAILED"
         print(f"{name:22s} {w['cpu_percent']:11.1f}% {w['samples_per_s']:10.0f} {w['updates_per_s']:10.1f} "
-              f"{t.get('p99_us', '-'):>10} {t.get('max_us', '-'):>10}")
+              f"{t.get('p99_us', '-'):>10} {t.get('max_us', '-'):>10} {_misses(w):>7s}  {state}")
     print(f"loop pace with a browser / without: {watched['samples_per_s'] / alone['samples_per_s']:.2f}x; console "
           f"resident {watched['rss_mb']:.0f} MB")
-    print(f"load average at the end {os.getloadavg()[0]:.2f}")
+
+
+def main() -> None:
+    if not (shutil.which("chromium") and shutil.which("chromedriver")):
+        print("skipped: chromium and chromedriver are not installed (make test installs them)")
+        return
+    print(f"load average {os.getloadavg()[0]:.2f} (1 min) on {os.cpu_count()} CPUs")
+    for mode in ("lockstep", "realtime"):
+        _table(mode, *_side_by_side("--mode", mode))
+        print(f"load average {os.getloadavg()[0]:.2f}")

@@ -63,8 +63,9 @@ def main() -> None:
           f"(goal <= {100 * MISS_GOAL:g} %: {'met' if share <= MISS_GOAL else 'missed'})")
     if "mean_abs_error_n" in m and "mean_abs_error_n" in lm:
         ratio = m["mean_abs_error_n"] / lm["mean_abs_error_n"]
+        verdict = ("not judged: the run failed" if problems else "met" if ratio <= ERROR_GOAL else "missed")
         print(f"  mean |error| {m['mean_abs_error_n']:.0f} N = {ratio:.2f}x the lockstep {lm['mean_abs_error_n']:.0f} N "
-              f"(goal <= {ERROR_GOAL:g}x: {'met' if ratio <= ERROR_GOAL else 'missed'})")
+              f"(goal <= {ERROR_GOAL:g}x: {verdict})")
     else:
         print(f"  mean |error|: not scored ({m.get('omitted', {})})")
     print(f"  firmware processing p99 {t['p99_us']:.0f} µs (goal <= {FIRMWARE_P99_GOAL_US:g} µs: "

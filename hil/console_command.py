@@ -3,7 +3,10 @@
 The console is a bus participant of its own (the bench PC), in this process: the control loop
 runs in the firmware's. ``--sim`` starts the simulated bench too (plant and firmware, lockstep,
 on a fresh channel of the local bus, hydraulics off), so that the command alone is a demo:
-open the printed address, switch the power on, enable, start a program.
+open the printed address, switch the power on, enable, start a program. ``--mode realtime``
+runs that bench at its 1 kHz on the wall clock instead, as ``hil run --mode realtime`` runs it
+(plant and firmware SCHED_FIFO on a CPU each, their CPUs kept awake; the console stays a
+normal process).
 """
 
 from __future__ import annotations
@@ -16,6 +19,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bus", default="auto", help="auto (vcan0 if up, else a fresh local channel), "
                                                       "socketcan:CHANNEL, local:CHANNEL or remote:URL")
     parser.add_argument("--sim", action="store_true", help="start the simulated bench (plant + firmware) on the bus")
+    parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                        help="with --sim: the simulated bench's pace (realtime: 1 kHz on the wall clock, "
+                             "as hil run --mode realtime; default %(default)s)")
     parser.add_argument("--port", type=int, default=8080, help="HTTP port on 127.0.0.1 (0: any free one)")
     parser.add_argument("--config", help="the firmware's controller TOML (default: the firmware's own)")
     parser.add_argument("--programs", help="the test programs' directory the firmware loads (default: programs/)")
@@ -58,6 +64,8 @@ def run(args: argparse.Namespace) -> int:
         return _fail(str(exc))
     if args.fault and not args.sim:
         return _fail("--fault needs --sim (the plant injects it)")
+    if args.mode != "lockstep" and not args.sim:
+        return _fail("--mode needs --sim (it is the simulated bench's pace)")
     if not 0 <= args.port <= 65535:
         return _fail(f"--port {args.port}: 0..65535")
     compiled = {pid: library.program(pid, dt=config.dt) for pid in library.ids}
@@ -76,15 +84,17 @@ def run(args: argparse.Namespace) -> int:
         link.start()
         try:
             if args.sim:
-                fw = ["--bus", str(spec), "--mode", "lockstep", "--resolved-config", str(resolved),
-                      "--programs", str(programs_dir)]
+                realtime = args.mode == "realtime"  # the CPUs as hil run gives them (hil/bus_run.py)
+                fw = ["--bus", str(spec), "--mode", args.mode, "--resolved-config", str(resolved),
+                      "--programs", str(programs_dir), *(["--cpu", "1"] if realtime else [])]
                 children.python("firmware", "firmware_py", *fw)
                 faults = [a for f in args.fault for a in ("--fault", f)]
                 inbox = children.path("fault-inbox.txt")
-                plant = children.python("plant", "plant_sim", "serve", "--bus", str(spec), "--mode", "lockstep",
-                                        "--power", "off", "--fault-inbox", inbox, *faults)
+                plant = children.python("plant", "plant_sim", "serve", "--bus", str(spec), "--mode", args.mode,
+                                        "--power", "off", "--fault-inbox", inbox, *faults, "--rate-hz",
+                                        repr(1.0 / config.dt), *(["--cpu", "0"] if realtime else []))
                 sim_plant = (plant.proc, inbox)
-                print("console: the simulated bench (plant + firmware, lockstep) is running", flush=True)
+                print(f"console: the simulated bench (plant + firmware, {args.mode}) is running", flush=True)
             server = ConsoleServer(station, lock, Recorder(str(spec), Path(args.out_dir), str(resolved)), link=link,
                                    sim_plant=sim_plant if args.sim else None)
             asyncio.run(_serve(server, args.port, children if args.sim else None))

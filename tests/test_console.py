@@ -152,6 +152,7 @@ def test_the_scope_and_meter_take_samples_from_the_recorders_rows():
 
 @pytest.mark.parametrize("args, says", [
     (["--fault", "specimen_break@1"], "--fault needs --sim"),
+    (["--mode", "realtime"], "--mode needs --sim"),
     (["--port", "70000"], "--port"),
     (["--sim", "--fault", "no_such_fault@1"], "no_such_fault"),
     (["--bus", "remote:10.0.0.1:54701"], "loopback"),

@@ -117,8 +117,10 @@ class ConsoleServer:
     async def stats(self, request):
         usage = resource.getrusage(resource.RUSAGE_SELF)
         with self.lock:
-            samples, timing = self.station.samples, self.station.view()["timing"]
-        return web.json_response({"samples": samples, "firmware_timing": timing,"cpu_s": usage.ru_utime + usage.ru_stime, "wall_s": time.monotonic() - self.started,
+            view = self.station.view()
+        return web.json_response({"samples": view["samples"], "firmware_timing": view["timing"],
+                                  "state": view["state"], "first_out": view["first_out"],
+                                  "cpu_s": usage.ru_utime + usage.ru_stime, "wall_s": time.monotonic() - self.started,
                                   "updates_sent": self.updates_sent, "browsers": len(self.sockets),
                                   "frames_received": getattr(self.link, "frames_received", 0),
                                   "max_rss_mb": usage.ru_maxrss / 1024})
