@@ -28,6 +28,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 WINDOW_S = 15.0
+LOOP_TIMING_CEILING_US = 4095  # dbc/bench.dbc LoopTiming.Processing*: 12 bits of µs
 
 
 def _stats(url: str) -> dict:
@@ -122,6 +123,11 @@ def _misses(w: dict) -> str:
     return str(b["deadline_misses"] - a["deadline_misses"])
 
 
+def _us(value) -> str:
+    """A LoopTiming figure: its 12-bit fields end at 4095 µs (that is: at least 4.1 ms)."""
+    return "-" if value is None else f">={value}" if value >= LOOP_TIMING_CEILING_US else str(value)
+
+
 def _table(mode: str, alone: dict, watched: dict) -> None:
     print(f"console --sim --mode {mode}, seed sine under ff; {WINDOW_S:g} s each, side by side")
     print(f"{'':22s} {'console CPU':>12s} {'samples/s':>10s} {'updates/s':>10s} {'fw p99 µs':>10s} {'fw max µs':>10s} "
@@ -130,7 +136,7 @@ def _table(mode: str, alone: dict, watched: dict) -> None:
         t = w["timing"] or {}
         state = w["state"] if w["state"] == "active" else f"{w['state']}, first-out {w['first_out']}: FAILED"
         print(f"{name:22s} {w['cpu_percent']:11.1f}% {w['samples_per_s']:10.0f} {w['updates_per_s']:10.1f} "
-              f"{t.get('p99_us', '-'):>10} {t.get('max_us', '-'):>10} {_misses(w):>7s}  {state}")
+              f"{_us(t.get('p99_us')):>10} {_us(t.get('max_us')):>10} {_misses(w):>7s}  {state}")
     print(f"loop pace with a browser / without: {watched['samples_per_s'] / alone['samples_per_s']:.2f}x; console "
           f"resident {watched['rss_mb']:.0f} MB")
 

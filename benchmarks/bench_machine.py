@@ -16,35 +16,55 @@ import os
 import shutil
 import subprocess
 import tempfile
+from dataclasses import dataclass, field
 
 ROUNDS, ROUND_S, PRIORITY = 3, 15, 80
 LIMITS_US = (100, 500, 1000, 2000, 3000)
+HISTOGRAM_US = 30000  # cyclictest -h: wake-ups later than this are counted as overflows
 
 
-def _cyclictest(seconds: int) -> list[dict[int, int]] | str:
-    """Per CPU, the histogram {µs: count} of one cyclictest run; or why it could not run."""
+@dataclass
+class Wakeups:
+    """Per CPU, cyclictest's histogram {µs: count}, its overflows (later than HISTOGRAM_US) and max."""
+
+    histograms: list[dict[int, int]] = field(default_factory=list)
+    overflows: list[int] = field(default_factory=list)
+    maxima: list[int] = field(default_factory=list)
+
+    def add(self, other: "Wakeups") -> None:
+        self.histograms += other.histograms
+        self.overflows += other.overflows
+        self.maxima += other.maxima
+
+    def summary(self) -> str:
+        merged: dict[int, int] = {}
+        for h in self.histograms:
+            for us, count in h.items():
+                merged[us] = merged.get(us, 0) + count
+        late = sum(self.overflows)
+        n = sum(merged.values()) + late
+        over = [sum(c for us, c in merged.items() if us > limit) + late for limit in LIMITS_US]
+        return f"{n:8d} " + " ".join(f"{o:7d}" for o in over) + f" {max(self.maxima, default=0):8d}"
+
+
+def _cyclictest(seconds: int) -> Wakeups | str:
+    """One cyclictest run's wake-ups, or why it could not run."""
     with tempfile.TemporaryFile("w+") as out:
         done = subprocess.run(["cyclictest", "-m", "-q", "-t", str(os.cpu_count()), "-a",
                                ",".join(map(str, sorted(os.sched_getaffinity(0)))), "-p", str(PRIORITY),
-                               "-i", "1000", "-D", str(seconds), "-h", "30000"],
+                               "-i", "1000", "-D", str(seconds), "-h", str(HISTOGRAM_US)],
                               stdout=out, stderr=subprocess.PIPE, text=True, timeout=seconds + 60)
         if done.returncode != 0:
             return f"cyclictest exited with {done.returncode}: {done.stderr.strip()[-200:]}"
         out.seek(0)
-        rows = [line.split() for line in out if line[:1].isdigit()]
+        lines = out.read().splitlines()
+    rows = [line.split() for line in lines if line[:1].isdigit()]
+    tagged = {line.split(":")[0]: [int(v) for v in line.split(":", 1)[1].split()] for line in lines
+              if line.startswith("# ") and ":" in line and line.split(":", 1)[1].split()
+              and all(v.isdigit() for v in line.split(":", 1)[1].split())}
     n_cpus = len(rows[0]) - 1 if rows else 0
-    return [{int(r[0]): int(r[1 + c]) for r in rows if int(r[1 + c])} for c in range(n_cpus)]
-
-
-def _summary(histograms: list[dict[int, int]]) -> str:
-    merged: dict[int, int] = {}
-    for h in histograms:
-        for us, count in h.items():
-            merged[us] = merged.get(us, 0) + count
-    n = sum(merged.values())
-    over = [sum(c for us, c in merged.items() if us > limit) for limit in LIMITS_US]
-    worst = max(merged) if merged else float("nan")
-    return f"{n:8d} " + " ".join(f"{o:7d}" for o in over) + f" {worst:8d}"
+    return Wakeups([{int(r[0]): int(r[1 + c]) for r in rows if int(r[1 + c])} for c in range(n_cpus)],
+                   tagged.get("# Histogram Overflows", [0] * n_cpus), tagged.get("# Max Latencies", []))
 
 
 def main() -> None:
@@ -56,7 +76,7 @@ def main() -> None:
     load = os.getloadavg()
     print(f"cyclictest: SCHED_FIFO {PRIORITY}, 1 kHz, one thread per CPU ({os.cpu_count()}), {ROUNDS} rounds of "
           f"{ROUND_S} s each way, alternating; load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
-    rows: dict[str, list[dict[int, int]]] = {"no idle poller": [], "idle pollers": []}
+    rows = {"no idle poller": Wakeups(), "idle pollers": Wakeups()}
     for _ in range(ROUNDS):
         for label in rows:
             if label == "idle pollers":
@@ -68,11 +88,11 @@ def main() -> None:
             if isinstance(result, str):
                 print(f"  {label}: {result}")
                 return
-            rows[label] += result
+            rows[label].add(result)
     header = " ".join(f"{'>' + str(limit) + 'us':>7s}" for limit in LIMITS_US)
     print(f"{'wake-ups':<16} {'n':>8s} {header} {'max us':>8s}")
-    for label, histograms in rows.items():
-        print(f"{label:<16} {_summary(histograms)}")
+    for label, wakeups in rows.items():
+        print(f"{label:<16} {wakeups.summary()}")
     print("(a wake-up later than 3000 us is a sensor timeout of the firmware at 1 kHz, if it lands in its "
           "loop or the plant's)")
     load = os.getloadavg()

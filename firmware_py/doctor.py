@@ -185,7 +185,7 @@ def profile_traffic_checks(bus: can.BusABC, profile, listen_s: float, period_s: 
 def _try_realtime(queue) -> None:
     from benchio.realtime import realtime_setup
 
-    report = realtime_setup(priority=10)
+    report = realtime_setup(priority=10, idle_poller=None)  # what is granted, not a loop's set-up
     queue.put((report.memory_locked, report.policy, report.notes))
 
 

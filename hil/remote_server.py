@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.realtime:
         from benchio.realtime import realtime_setup
 
-        print(f"can-server: {realtime_setup(fifo=False, lock_memory=False)}", file=sys.stderr)
+        print(f"can-server: {realtime_setup(fifo=False, lock_memory=False, idle_poller=None)}", file=sys.stderr)
     import logging
 
     logging.getLogger("can_remote").setLevel(logging.WARNING)
