@@ -9,7 +9,11 @@ A checklist, each line ok / FAIL / skip (with the reason), exit status 0 only wi
 - no other node commands the valve (no enabled ValveCommand on the bus);
 - the valve is at zero (the spool position monitor reads within 2 % of null);
 - the controller configuration is valid;
-- real-time privileges are granted (SCHED_FIFO and locked memory, tried in a child process).
+- real-time privileges are granted (SCHED_FIFO and locked memory, tried in a child process);
+- the PC wakes a real-time thread on time: a child set up as the firmware's loop (SCHED_FIFO,
+  memory locked, its CPU kept awake) sleeps to absolute deadlines one control period apart for
+  ``--latency-s``, and a wake-up later than the sensor timeout's margin (2 periods) fails: in the
+  loop it would latch ``sensor_timeout``.
 """
 
 from __future__ import annotations
@@ -26,9 +30,11 @@ import can
 from benchio.bus_spec import BusConfigError, BusSpec, open_bus, parse_bus
 from dbc import BenchCodec, FrameError, ValveCommand
 from dbc.frames import SENSOR_FRAME_TYPES, SensorMotion
+from firmware_py.frame_io import SENSOR_TIMEOUT_PERIODS
 
 CYCLE_TOLERANCE = 0.25  # a frame's mean period within 25 % of its DBC cycle
 NULL_TOLERANCE = 0.02  # |x_v| for "the valve is at zero"
+WAKEUP_PRIORITY = 50  # the firmware's default --priority
 
 
 @dataclass(frozen=True)
@@ -204,8 +210,54 @@ def realtime_check() -> Check:
     return Check("real-time privileges", "ok" if ok else "FAIL", detail)
 
 
+def judge_wakeups(late_s: list[float], period_s: float) -> Check:
+    """The wake-up check from the lateness [s] of wake-ups to absolute deadlines one period apart:
+    FAIL if one came SENSOR_TIMEOUT_PERIODS - 1 periods late or later (in the loop, a stall that
+    long latches sensor_timeout), or if none was measured."""
+    name = "wake-up latency"
+    if not late_s:
+        return Check(name, "FAIL", "no wake-up was measured")
+    ordered = sorted(late_s)
+    p99, worst = ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))], ordered[-1]
+    limit = (SENSOR_TIMEOUT_PERIODS - 1) * period_s
+    late = sum(x >= limit for x in ordered)
+    detail = (f"{len(ordered)} wake-ups at {1.0 / period_s:g} Hz: p99 {p99 * 1e6:.0f} µs, max {worst * 1e3:.2f} ms; "
+              f"{late} of them {limit * 1e3:g} ms late or later")
+    if late:
+        detail += " (each would latch sensor_timeout: this PC does not hold the loop; README, 'Real time')"
+    return Check(name, "FAIL" if late else "ok", detail)
+
+
+def _measure_wakeups(queue, period_s: float, seconds: float) -> None:
+    from benchio.realtime import no_gc_pauses, realtime_setup, sleep_until
+
+    realtime_setup(priority=WAKEUP_PRIORITY)  # as the firmware's loop is set up (its CPU kept awake too)
+    late, clock = [], time.monotonic
+    with no_gc_pauses():
+        start = clock() + period_s
+        for k in range(max(1, round(seconds / period_s))):
+            due = start + k * period_s
+            sleep_until(due)
+            late.append(clock() - due)
+    queue.put(late)
+
+
+def wakeup_check(period_s: float, seconds: float) -> Check:
+    """How late the PC wakes a thread set up as the loop's, measured in a child process."""
+    queue = multiprocessing.get_context("fork").Queue()
+    child = multiprocessing.get_context("fork").Process(target=_measure_wakeups, args=(queue, period_s, seconds))
+    child.start()
+    try:
+        late = queue.get(timeout=seconds + 30.0)
+    except Exception:  # noqa: BLE001 - a child that could not report is a failed check
+        return Check("wake-up latency", "FAIL", "the measuring process did not report")
+    finally:
+        child.join(10)
+    return judge_wakeups(late, period_s)
+
+
 def run_doctor(bus_text: str, *, config_path: str, listen_s: float = 2.0, out=sys.stdout,
-               profile_path: str | None = None) -> int:
+               profile_path: str | None = None, latency_s: float = 3.0) -> int:
     """Print the checklist; 0 if nothing failed, else 1 (2: the bus specification or the profile
     is unusable). With ``profile_path`` the rig's own DBC and frames are checked."""
     from benchio.io_profile import load_profile_or_report
@@ -245,6 +297,7 @@ def run_doctor(bus_text: str, *, config_path: str, listen_s: float = 2.0, out=sy
         finally:
             bus.shutdown()
     checks.append(realtime_check())
+    checks.append(wakeup_check(period_s, latency_s))
     for check in checks:
         print(check, file=out)
     failed = [c for c in checks if c.outcome == "FAIL"]
@@ -264,10 +317,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", default=str(DEFAULT_CONTROLLER_CONFIG), help="controller TOML to check")
     parser.add_argument("--profile", help="the rig's I/O profile (TOML): its own DBC's frames and bit rate")
     parser.add_argument("--listen-s", type=float, default=2.0, help="how long to listen to the transducers [s]")
+    parser.add_argument("--latency-s", type=float, default=3.0,
+                        help="how long to measure the PC's wake-ups at the control period [s]")
     args = parser.parse_args(argv)
     if not args.listen_s > 0.0:
         parser.error("--listen-s must be > 0")
-    return run_doctor(args.bus, config_path=args.config, listen_s=args.listen_s, profile_path=args.profile)
+    if not args.latency_s > 0.0:
+        parser.error("--latency-s must be > 0")
+    return run_doctor(args.bus, config_path=args.config, listen_s=args.listen_s, profile_path=args.profile,
+                      latency_s=args.latency_s)
 
 
 if __name__ == "__main__":  # pragma: no cover
