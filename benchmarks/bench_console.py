@@ -28,6 +28,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 WINDOW_S = 15.0
+BROWSER_SETTLE_S = 5.0  # after the page is loaded, before its window
 LOOP_TIMING_CEILING_US = 4095  # dbc/bench.dbc LoopTiming.Processing*: 12 bits of µs
 
 
@@ -45,7 +46,7 @@ async def _drive(url: str) -> None:
             for action in ({"action": "law", "law": "ff"}, {"action": "power", "level": "high"}):
                 await ws.send_str(json.dumps(action))
             deadline = time.monotonic() + 60
-            state = ""
+            state, view = "", {}
             while time.monotonic() < deadline:
                 view = json.loads((await ws.receive()).data).get("view", {})
                 state = view.get("state", "")
@@ -55,7 +56,8 @@ async def _drive(url: str) -> None:
                     await ws.send_str(json.dumps({"action": "start", "program_id": 1}))
                 if state == "active":
                     return
-            raise RuntimeError(f"the simulated bench did not become active (state {state!r})")
+            raise RuntimeError(f"the simulated bench did not become active (state {state!r}, hydraulics "
+                               f"{view.get('hydraulics')}, p_S {view.get('supply_bar')} bar)")
 
 
 def _window(url: str) -> dict:
@@ -97,7 +99,8 @@ def _browser(url: str):
 
 
 def _side_by_side(*console_args: str) -> tuple[dict, dict]:
-    """(the window without a browser, the window with headless Chromium) of one console --sim."""
+    """(the window without a browser, the window with headless Chromium) of one console --sim;
+    a fault latched while the browser started is printed apart."""
     proc, url = start_console(*console_args)
     driver = None
     try:
@@ -105,7 +108,10 @@ def _side_by_side(*console_args: str) -> tuple[dict, dict]:
         time.sleep(2.0)
         alone = _window(url)
         driver = _browser(url)
-        time.sleep(2.0)
+        time.sleep(BROWSER_SETTLE_S)
+        after_start = _stats(url)
+        if after_start["state"] != "active":  # the window below is then marked FAILED too
+            print(f"  while the browser started: {after_start['state']}, first-out {after_start['first_out']}")
         watched = _window(url)
     finally:
         if driver is not None:
