@@ -97,6 +97,17 @@ def realtime_setup(*, priority: int = DEFAULT_PRIORITY, cpu: int | None = None, 
     return RealtimeReport(memory_locked=locked, policy=policy, cpu=pinned, notes=tuple(notes), awake=awake)
 
 
+def listener_priority() -> str:
+    """For a bus listener beside a real-time bench (the bench PC's recorder and console, the
+    fallback bus server): a negative nice value where permitted, so that a browser or a shell
+    cannot starve it into losing frames (the local bus drops the frames of a receiver that lags).
+    Nothing else of :func:`realtime_setup`: a listener is not in the loop. Returns what it got,
+    in words ("listener priority: nice -10")."""
+    policy = realtime_setup(fifo=False, lock_memory=False, idle_poller=None).policy
+    return f"listener priority: {policy}" + ("" if policy.startswith("nice") else " (a negative nice value needs root "
+                                                                                 "or CAP_SYS_NICE)")
+
+
 @contextlib.contextmanager
 def no_gc_pauses():
     """Collect once, freeze what exists, and keep the cyclic collector off inside the block."""

@@ -30,8 +30,10 @@ def _record_parser(sub) -> None:
     p.add_argument("--profile", help="the rig's I/O profile (TOML, profiles/): its own DBC's sample and valve "
                                      "frames (default: the bench DBC's)")
     p.add_argument("--mode", choices=("realtime", "lockstep"), default="realtime",
-                   help="with --profile: the run's mode, for counting the rig's SYNC samples as the firmware does "
-                        "(lockstep: a SYNC sent again; real time: the answer window); default %(default)s")
+                   help="the run's mode. Real time: this listener raises its priority where permitted (nice -10), "
+                        "so that a browser or a shell beside it cannot starve it into losing frames. With --profile, "
+                        "also how the rig's SYNC samples are counted, as the firmware counts them (lockstep: a SYNC "
+                        "sent again; real time: the answer window); default %(default)s")
     p.add_argument("--cycle-mean-kn", type=float, help="the cycles' mean level [kN] (default: found from the force)")
     p.add_argument("--cycle-hysteresis-kn", type=float, help="the band a mean crossing must leave [kN] "
                                                              "(required with --cycle-mean-kn)")
@@ -161,6 +163,10 @@ def record(args) -> int:
                         flush_every_s=args.flush_every, duration_s=args.duration,
                         until_firmware_stops=args.until_firmware_stops)
     print(f"daq record: recording {args.bus} into {args.out}", file=sys.stderr)
+    if args.mode == "realtime":  # beside a real-time bench: a browser must not starve it into losing frames
+        from benchio.realtime import listener_priority
+
+        print(f"daq record: {listener_priority()}", file=sys.stderr)
     try:
         stats = node.run()
     finally:

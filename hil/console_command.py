@@ -80,6 +80,10 @@ def run(args: argparse.Namespace) -> int:
         except can.CanError as exc:
             return _fail(f"the bus does not open: {exc}", 3)
         print(f"console: bus {why}", flush=True)
+        if not (args.sim and args.mode == "lockstep"):  # beside a real-time bench: not starved by the browser
+            from benchio.realtime import listener_priority
+
+            print(f"console: {listener_priority()}", flush=True)
         link = BenchLink(bus, station, config, lock)
         link.start()
         try:

@@ -60,9 +60,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--realtime", action="store_true", help="raise the server's CPU priority (root)")
     args = parser.parse_args(argv)
     if args.realtime:
-        from benchio.realtime import realtime_setup
+        from benchio.realtime import listener_priority
 
-        print(f"can-server: {realtime_setup(fifo=False, lock_memory=False, idle_poller=None)}", file=sys.stderr)
+        print(f"can-server: {listener_priority()}", file=sys.stderr)
     import logging
 
     logging.getLogger("can_remote").setLevel(logging.WARNING)

@@ -362,3 +362,29 @@ def test_late_answers_are_counted_and_runs_of_them():
     late = [h.add(t) for t in (0.5e-3, 0.9e-3, 0.91e-3, 1.5e-3, 0.2e-3, 2e-3, 3e-3, 4e-3)]
     assert late == [False, False, True, True, False, True, True, True]  # "later than": 0.9 ms itself is on time
     assert (h.late, h.late_in_a_row) == (5, 3)
+
+
+def test_a_listener_raises_its_priority_where_permitted_and_says_what_it_got():
+    done = _child("""
+        import os
+        from benchio.realtime import listener_priority
+        line = listener_priority()
+        print(line, os.nice(0), os.sched_getscheduler(0) == os.SCHED_OTHER)
+    """)
+    assert done.returncode == 0, done.stderr
+    words = done.stdout.split()
+    assert words[-1] == "True"  # never SCHED_FIFO: a listener is not in the loop
+    if os.geteuid() == 0:
+        assert done.stdout.startswith("listener priority: nice -10") and words[-2] == "-10"
+    else:  # CAP_SYS_NICE without root also gets it
+        assert done.stdout.startswith("listener priority: nice -10") or "needs root" in done.stdout
+
+
+def test_daq_record_raises_its_priority_in_real_time_only(tmp_path):
+    lines = {}
+    for mode in ("realtime", "lockstep"):
+        done = subprocess.run([sys.executable, "-m", "daq", "record", "--bus", f"local:prio-{os.getpid()}-{mode}",
+                               "--out", str(tmp_path / f"{mode}.h5"), "--duration", "0.2", "--mode", mode],
+                              cwd=ROOT, capture_output=True, text=True, timeout=60)
+        lines[mode] = [x for x in done.stderr.splitlines() if "listener priority" in x]
+    assert len(lines["realtime"]) == 1 and lines["lockstep"] == []
