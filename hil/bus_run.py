@@ -18,6 +18,7 @@ a failed one (the CLI exits non-zero).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -32,6 +33,7 @@ import numpy as np
 
 from benchio.bus_spec import BusSpec, open_bus, parse_bus, socketcan_status
 from benchio.cpu_awake import check_idle_poller_mode
+from benchio.realtime import no_gc_pauses
 from dbc import BenchCodec, BenchCommand, BenchReference
 from firmware_py.controller_config import ControllerConfig
 from firmware_py.resolved_config import write_resolved_config
@@ -207,9 +209,13 @@ def run_on_bus(scenario: Scenario, *, bus: str | None = "auto", mode: str = "loc
     try:
         fault_args = [a for f in faults for a in ("--fault", f)] + (["--fault-file", str(fault_file)]
                                                                       if fault_file else [])
-        plant_stats, fw_stats = _run_processes(scenario, spec, mode, supply, n_samples, fixed_point, recorder,
-                                               command, reference, fault_args, seed, cfg, profile,
-                                               None if record_path is None else str(record_path), idle_poller)
+        # In real time this process's own garbage collector must not pause it: a full collection of
+        # a large heap (a test session's: 0.5 s for 8 million objects) would hold the bench PC's
+        # heartbeat thread off the GIL long enough for the firmware's bench_pc_timeout.
+        with no_gc_pauses() if mode == "realtime" else contextlib.nullcontext():
+            plant_stats, fw_stats = _run_processes(scenario, spec, mode, supply, n_samples, fixed_point, recorder,
+                                                   command, reference, fault_args, seed, cfg, profile,
+                                                   None if record_path is None else str(record_path), idle_poller)
     finally:
         signal.signal(signal.SIGTERM, previous_term)
     if profile:

@@ -442,3 +442,26 @@ def test_hil_run_refuses_a_broken_bench_file_in_one_line_with_status_2(tmp_path)
     result = _hil("run", "pi-sine", "--bench", str(broken))
     assert result.returncode == 2
     assert "mechanics.moving_mass_kg" in result.stderr and "Traceback" not in result.stderr
+
+
+@pytest.mark.parametrize("mode, collecting", [("realtime", False), ("lockstep", True)])
+def test_a_real_time_run_holds_the_runners_garbage_collector_off_and_gives_it_back(monkeypatch, mode, collecting):
+    """A full collection of a large heap pauses every thread of the runner, the bench PC's
+    heartbeat too; in real time the run holds it off (and gives it back, also on failure)."""
+    import gc
+
+    import hil.bus_run as bus_run
+
+    seen = []
+
+    def stand_in(*_args, **_kwargs):
+        seen.append(gc.isenabled())
+        raise bus_run.RunError("stand-in: no processes started")
+
+    monkeypatch.setattr(bus_run, "_run_processes", stand_in)
+    assert gc.isenabled()
+    with pytest.raises(bus_run.RunError, match="stand-in"):
+        run_on_bus(get_scenario("ff-sine"), bus=f"local:gc-{os.getpid()}", mode=mode, duration_s=0.1,
+                   announce=lambda _: None)
+    assert seen == [collecting]
+    assert gc.isenabled() and not gc.get_freeze_count()
