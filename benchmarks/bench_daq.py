@@ -80,7 +80,8 @@ def main() -> None:
             f = 30e3 * math.sin(two_pi_dt * k)
             p_a, x_p = round(100e5 + f / 8e-3, -3), round(0.01 + f * 1e-8, 5)  # to the DBC's 0.01 bar, 0.02 mm
             node._append("samples", (k, k / RATE_HZ, p_a, 60e5, 250e5, 2e5, x_p, 0.0, round(f * 1e-5, 4),
-                                     round(f * 2) / 2, f, round(f * 1e-5, 4), 1, 1))
+                                     round(f * 2) / 2, f, round(f / 5) * 5, round(f / 5) * 5 - f,
+                                     round(f * 1e-5, 4), 1, 1))
             if k % 10 == 0:
                 node._append("status", (k / RATE_HZ, k, f, 0.0, 4, 0, 0))
             if k % RATE_HZ == 0:

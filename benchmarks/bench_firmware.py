@@ -3,8 +3,11 @@
 (a) In process: the frames a closed loop fed the firmware (ff-sine, recorded in process) are
 replayed into a fresh :class:`~firmware_py.frame_io.FirmwareFrames`; per sample, the time of
 ``on_message`` for its three sensor frames (the third answers with the ValveCommand; the frames
-that follow it are deferred, as the node sends them after the command), hot (back to back) and
-with a 1 ms sleep before each sample (caches cold, as in a node that sleeps between samples).
+that follow it are deferred, as the node sends them after the command), hot (back to back),
+with a 1 ms sleep before each sample (caches cold, as in a node that sleeps between samples), and
+with that sleep as a real-time node runs its loop (SCHED_FIFO 50 pinned to CPU 1, memory locked,
+the CPU kept awake as ``benchio.cpu_awake`` keeps it: on a VM without a cpuidle driver, an idle
+poller, without which a vCPU that halts between samples comes back with cold caches).
 Side by side, the same replay of the firmware before issue 9 (``BENCH_BASELINE_REF``, default
 the commit before it, taken with ``git archive`` into a temporary directory and run in a
 subprocess; skipped if that is not possible), and the decode of the three sensor frames by
@@ -31,15 +34,28 @@ import tempfile
 import time
 from pathlib import Path
 
+from benchio.cpu_awake import keep_cpu_awake, release_cpus
+
 ROOT = Path(__file__).resolve().parent.parent
 BASELINE_REF = os.environ.get("BENCH_BASELINE_REF", "880d679")
 RECORD_S = 4.0
+RT_CPU = 1  # the CPU the firmware's service pins its loop to (deploy/)
 REALTIME_S = 10.0
 
 # The replay, as a script that also runs against the baseline tree (only APIs both have).
 _REPLAY = r'''
 import gc, hashlib, io, json, pickle, sys, time
-scenario, frames, sleep_s, defer = pickle.load(open(sys.argv[1], "rb"))
+scenario, frames, sleep_s, defer, rt_cpu = pickle.load(open(sys.argv[1], "rb"))
+rt = "plain"
+if rt_cpu is not None:  # as a real-time node runs its loop (benchio.realtime.realtime_setup)
+    import ctypes, os
+    try:
+        os.sched_setaffinity(0, {rt_cpu})
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+        ctypes.CDLL(None, use_errno=True).mlockall(3)  # MCL_CURRENT | MCL_FUTURE
+        rt = f"SCHED_FIFO 50 on CPU {rt_cpu}"
+    except OSError as exc:
+        rt = f"not permitted ({exc})"
 from dbc import BenchCodec
 from hil.closed_loop import controller_config_for
 from hil.scenarios import get_scenario
@@ -69,7 +85,8 @@ for msg in frames:
     for m in answer:
         out.update(b"%d:%s|" % (m.arbitration_id, bytes(m.data).hex().encode()))
     n_out += len(answer)
-json.dump({"times": times, "frames": n_out, "digest": out.hexdigest()[:16], "samples": fw.samples}, sys.stdout)
+json.dump({"times": times, "frames": n_out, "digest": out.hexdigest()[:16], "samples": fw.samples, "rt": rt},
+          sys.stdout)
 '''
 
 
@@ -162,12 +179,20 @@ def main() -> None:
         baseline = _baseline_tree(tmp)
         print(f"\n(a) in process: {RECORD_S:g} s of ff-sine replayed; on_message of the 3 sensor frames of a sample")
         print(f"{'':<44} {'median':>8} {'p99':>8} {'max':>9}   ratio to before (median, p99)")
-        for sleep_s, what in ((0.0, "hot"), (1e-3, "1 ms sleep between samples")):
+        conditions = ((0.0, None, "hot"), (1e-3, None, "1 ms sleep between samples"),
+                      (1e-3, RT_CPU, "1 ms sleep, as a real-time node"))
+        for sleep_s, rt_cpu, what in conditions:
             inputs = os.path.join(tmp, "inputs.pickle")
             with open(inputs, "wb") as handle:
-                pickle.dump(("ff-sine", frames, sleep_s, True), handle)
-            now = _replay(str(ROOT), inputs, tmp)
-            before = _replay(baseline, inputs, tmp) if baseline else None
+                pickle.dump(("ff-sine", frames, sleep_s, True, rt_cpu), handle)
+            awake = keep_cpu_awake({rt_cpu}) if rt_cpu is not None else None  # as realtime_setup does
+            try:
+                now = _replay(str(ROOT), inputs, tmp)
+                before = _replay(baseline, inputs, tmp) if baseline else None
+            finally:
+                release_cpus()
+            if awake is not None:
+                print(f"  (as a real-time node: {now['rt']}, memory locked; {awake})")
             ref = _stats(before["times"]) if before else None
             if before:
                 print(_row(f"before ({BASELINE_REF}), {what}", ref))

@@ -146,9 +146,14 @@ class Acquisition:
         f = feedback_force(sample, self._feedback_config[self.feedback])
         if command is None:
             self.unanswered += 1
-            tail = (math.nan, 0, 0)
+            tail = (math.nan, math.nan, math.nan, 0, 0)
         else:
-            tail = (command.u_v, int(command.enable), 1)
+            f_ref = command.f_ref
+            if math.isnan(f_ref):  # a rig's valve frame: no reference
+                f_error = math.nan
+            else:
+                f_error = f_ref - f if command.enable else 0.0
+            tail = (f_ref, f_error, command.u_v, int(command.enable), 1)
         return "samples", (k, t, *readings_of(sample), f, *tail)
 
     def _status(self, status: ControllerStatus, t: float) -> list[tuple[str, tuple]]:

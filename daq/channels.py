@@ -33,6 +33,10 @@ SAMPLES = (
     *(_reading(name) for name in READINGS),
     Channel("f_feedback", "newton", "f8", "the force the loop controls: A_A (p_A - alpha p_B) (eq 4.25) or f_cell, "
                                           "as ControllerStatus.ActiveFeedback says"),
+    Channel("f_ref", "newton", "f8", "force reference F_ref the answering ValveCommand was computed for (0 with the "
+                                     "loop open); NaN if no command was seen or the rig's valve frame has none"),
+    Channel("f_error", "newton", "f8", "F_ref - f_feedback of the sample while the command enables the valve, 0 "
+                                       "while it does not (as ControllerStatus reports it); NaN with F_ref"),
     Channel("u_v", "dimensionless", "f8", "valve command answering the sample; NaN if none was seen"),
     Channel("valve_enable", "", "u1", "1: the valve driver was enabled by that command"),
     Channel("answered", "", "u1", "1: a ValveCommand echoing the sample was seen"),

@@ -70,6 +70,11 @@ class RecordingWriter:
         self.rows = {table: 0 for table in tables}  # rows on disk
 
     def append(self, table: str, row: tuple) -> None:
+        """One row of ``table``, its values in the table's channel order (a row of another width
+        is refused: the file's columns would no longer line up)."""
+        if len(row) != len(self.tables[table]):
+            raise ValueError(f"a row of table {table!r} has {len(self.tables[table])} values, not {len(row)}: "
+                             f"{', '.join(c.name for c in self.tables[table])}")
         block = self._blocks[table]
         block.append(row)
         if len(block) >= self.block_rows:

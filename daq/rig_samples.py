@@ -157,6 +157,7 @@ class RigSampleReader:
         if "u_v" not in values or k is None or k == self._answered:
             return RigFrame.DRIVER
         self._answered = k
-        command = ValveCommand(u_v=values["u_v"], enable=self.enabled, sample_index=k % SAMPLE_INDEX_MODULO)
+        command = ValveCommand(u_v=values["u_v"], enable=self.enabled, sample_index=k % SAMPLE_INDEX_MODULO,
+                               f_ref=math.nan)  # the rig's valve frame carries no reference
         self.command = (k, command, msg.timestamp)
         return RigFrame.COMMAND

@@ -79,6 +79,7 @@ LAYOUTS = {
         ("u_v", "ValveVoltage", SI),
         ("enable", "ValveEnable", BOOL),
         ("sample_index", "SampleIndexEcho", INDEX),
+        ("f_ref", "ForceReference", SI),
     )),
     SensorHydraulic: ("SensorHydraulic", (
         ("sample_index_low", "SampleIndexLow", INDEX),

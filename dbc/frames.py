@@ -38,6 +38,7 @@ class ValveCommand:
     u_v: float  # normalised valve command [-1, 1] (= +-10 V at the driver input)
     enable: bool = True  # driver output on; off = spring-centred valve
     sample_index: int = 0  # index of the sensor sample this command answers (mod 2**16)
+    f_ref: float = 0.0  # force reference of the step [N] (0 with the loop open), for the bench PC
 
 
 def _si(unit: str):

@@ -89,7 +89,7 @@ def _bucket_of(exc: FrameError) -> str:
 
 
 _sensor_sample = record_maker(SensorSample)  # SensorSample(*readings), built 2-3x faster
-_valve_command = record_maker(ValveCommand)  # ValveCommand(u_v, enable, sample_index)
+_valve_command = record_maker(ValveCommand)  # ValveCommand(u_v, enable, sample_index, f_ref)
 
 
 def _clip(x: float, limit: float) -> float:
@@ -313,7 +313,7 @@ class FirmwareFrames:
         self._bad_e2e = self._bad_sequence = self._far_counted = 0
         self.samples += 1
         command = self.sup.on_sample(_sensor_sample(*sample[1:]), now)
-        self.last_command = _valve_command(command.u_v, command.enable, k)
+        self.last_command = _valve_command(command.u_v, command.enable, k, _clip(command.f_ref, 150e3))
         out = self._command_frames(self.last_command)
         if self.defer_follow_up:
             self._follow_up_due = True
@@ -489,7 +489,7 @@ class FirmwareFrames:
     def _encode_command(self, command: ValveCommand) -> can.Message:
         """:meth:`_encode` of a ValveCommand, through the codec's hot path (the same message)."""
         try:
-            return self._encode_valve((command.u_v, command.enable, command.sample_index))
+            return self._encode_valve((command.u_v, command.enable, command.sample_index, command.f_ref))
         except EncodeError as exc:  # refused by the DBC's strict encoding: never a wrong value
             print(f"firmware: cannot encode ValveCommand: {exc}", file=self.log)
             return self.codec.encode(ValveCommand(u_v=0.0, enable=False, sample_index=command.sample_index))

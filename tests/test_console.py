@@ -142,12 +142,22 @@ def test_the_amplitude_meter_reads_a_sines_amplitude_and_mean(amplitude, mean, f
 def test_the_scope_and_meter_take_samples_from_the_recorders_rows():
     s = station()
     s.take_row("status", (0.0, 0, 20e3, 100.0, int(BenchState.ACTIVE), 0, 0))
-    for k in range(5):
-        s.take_row("samples", sample_row(k, 1000.0 * k, p_a=1e5 * k))
+    for k in range(5):  # each sample with the reference its command carried
+        s.take_row("samples", sample_row(k, 1000.0 * k, p_a=1e5 * k, f_ref=1500.0 * k, f_error=500.0 * k))
     b = s.scope.take()
     assert (b["min"]["f_feedback"], b["max"]["f_feedback"]) == (0.0, 4000.0)
-    assert b["max"]["p_a"] == 4e5 and b["max"]["f_ref"] == 20e3
+    assert b["max"]["p_a"] == 4e5
+    assert (b["min"]["f_ref"], b["max"]["f_ref"], b["max"]["f_error"]) == (0.0, 6000.0, 2000.0)  # not the status's
     assert s.view()["meter"]["current"] == 4000.0 and s.view()["state"] == "active"
+
+
+def test_samples_without_a_reference_of_their_own_show_the_last_status_reference():
+    s = station()
+    s.take_row("status", (0.0, 0, 20e3, 100.0, int(BenchState.ACTIVE), 0, 0))
+    for k in range(3):  # unanswered samples, or a rig's valve frame: f_ref NaN in the recorder's row
+        s.take_row("samples", sample_row(k, 1000.0 * k, f_ref=math.nan, f_error=math.nan))
+    b = s.scope.take()
+    assert (b["min"]["f_ref"], b["max"]["f_ref"], b["max"]["f_error"]) == (20e3, 20e3, 100.0)
 
 
 @pytest.mark.parametrize("args, says", [

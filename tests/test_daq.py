@@ -78,6 +78,21 @@ def test_a_sample_and_the_command_answering_it_make_one_row_in_si():
     assert row[S["f_feedback"]] == pytest.approx(CONFIG.area_a * (row[S["p_a"]] - CONFIG.alpha * row[S["p_b"]]))
     assert row[S["u_v"]] == pytest.approx(0.4, abs=1e-4)
     assert (row[S["valve_enable"]], row[S["answered"]]) == (1, 1)
+    assert (row[S["f_ref"]], row[S["f_error"]]) == (0.0, -row[S["f_feedback"]])  # no reference: 0
+
+
+@pytest.mark.parametrize("enable", [True, False])
+def test_every_sample_row_has_the_reference_its_command_was_computed_for_and_the_error_against_it(enable):
+    tx = BenchCodec()
+    acq = Acquisition(CONFIG)
+    rows = []
+    for k in range(1, 4):
+        rows += rows_of(acq, frames_of(tx, k, k * DT) + [stamped(tx.encode(
+            ValveCommand(u_v=0.1, enable=enable, sample_index=k, f_ref=1000.0 * k)), k * DT + 3e-4)])
+    assert [row[S["f_ref"]] for _, row in rows] == [1000.0, 2000.0, 3000.0]  # 5 N steps: exact
+    for _, row in rows:
+        expected = row[S["f_ref"]] - row[S["f_feedback"]] if enable else 0.0  # 0 with the valve off, as the status
+        assert row[S["f_error"]] == pytest.approx(expected) and math.isfinite(row[S["f_error"]])
 
 
 def test_an_unanswered_sample_is_recorded_when_the_next_one_completes_and_a_late_answer_is_dropped():
@@ -87,6 +102,7 @@ def test_an_unanswered_sample_is_recorded_when_the_next_one_completes_and_a_late
     rows = rows_of(acq, frames_of(tx, 2, 0.002))
     assert len(rows) == 1 and rows[0][1][S["k"]] == 1
     assert math.isnan(rows[0][1][S["u_v"]]) and rows[0][1][S["answered"]] == 0
+    assert math.isnan(rows[0][1][S["f_ref"]]) and math.isnan(rows[0][1][S["f_error"]])
     assert rows_of(acq, [stamped(tx.encode(ValveCommand(u_v=0.1, sample_index=1)), 0.0025)]) == []
     assert acq.unanswered == 1
 
@@ -135,7 +151,7 @@ def test_status_frames_make_status_rows_and_an_event_only_when_the_state_or_faul
 
 def test_rows_come_back_from_the_file_with_their_units_and_metadata(tmp_path):
     path = tmp_path / "r.h5"
-    rows = [(k, k * DT, *range(8), 10.0 * k, 0.5, 1, 1) for k in range(2500)]
+    rows = [(k, k * DT, *range(8), 10.0 * k, 20.0 * k, 10.0 * k, 0.5, 1, 1) for k in range(2500)]
     with RecordingWriter(path, {"program": "id = 3", "configuration": "{}"}, block_rows=1000) as writer:
         for row in rows:
             writer.append("samples", row)
@@ -143,6 +159,8 @@ def test_rows_come_back_from_the_file_with_their_units_and_metadata(tmp_path):
     assert rec.metadata["program"] == "id = 3"
     assert np.array_equal(rec["samples"]["k"], np.arange(2500))
     assert np.allclose(rec["samples"]["f_feedback"], 10.0 * np.arange(2500))
+    assert np.allclose(rec["samples"]["f_ref"], 20.0 * np.arange(2500))
+    assert rec.units["samples"]["f_ref"] == "newton" and rec.units["samples"]["f_error"] == "newton"
     assert rec.units["samples"]["p_a"] == "pascal" and rec.units["samples"]["x_p"] == "meter"
     assert len(rec["cycles"]["cycle"]) == 0
 
@@ -151,11 +169,21 @@ def test_a_reader_sees_every_flushed_row_while_the_file_is_being_written(tmp_pat
     path = tmp_path / "r.h5"
     writer = RecordingWriter(path, {}, block_rows=100)
     for k in range(250):
-        writer.append("samples", (k, k * DT, *range(8), 0.0, 0.0, 1, 1))
+        writer.append("samples", (k, k * DT, *range(8), 0.0, 0.0, 0.0, 0.0, 1, 1))
     assert len(read_recording(path)["samples"]["k"]) == 200  # two whole blocks are on disk
     writer.flush()
     assert len(read_recording(path)["samples"]["k"]) == 250
     writer.close()
+
+
+def test_a_row_of_the_wrong_width_is_refused_and_the_file_keeps_its_columns_in_line(tmp_path):
+    path = tmp_path / "r.h5"
+    with RecordingWriter(path, {}, block_rows=10) as writer:
+        writer.append("samples", (0, 0.0, *range(8), 0.0, 0.0, 0.0, 0.0, 1, 1))
+        with pytest.raises(ValueError, match="table 'samples' has 16 values, not 14: k, t, p_a"):
+            writer.append("samples", (1, DT, *range(8), 0.0, 0.0, 1, 1))
+    rec = read_recording(path)
+    assert {name: len(values) for name, values in rec["samples"].items()} == {c.name: 1 for c in TABLES["samples"]}
 
 
 def test_a_file_that_is_not_a_recording_is_refused_by_name(tmp_path):

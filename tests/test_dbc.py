@@ -147,9 +147,13 @@ def test_database_is_classic_can_at_1_mbit_with_loop_frames_at_1_ms():
 # -- golden frames (bytes checked by hand against the DBC layout) ---------------------------------
 def test_golden_valve_command():
     msg = BenchCodec().encode(ValveCommand(u_v=0.25, enable=True, sample_index=70_000))
-    # CRC 0x54 | counter 0, enable bit 12 | index 70000 mod 2^16 = 0x1170 | 2.5 V = 8192 = 0x2000
+    # CRC 0x73 | counter 0, enable bit 12 | index 70000 mod 2^16 = 0x1170 | 2.5 V = 8192 = 0x2000
+    # | no reference: 0
     assert (msg.arbitration_id, msg.is_extended_id, bytes(msg.data)) == (
-        0x100, False, bytes.fromhex("541070110020"))
+        0x100, False, bytes.fromhex("7310701100200000"))
+    msg = BenchCodec().encode(ValveCommand(u_v=0.25, enable=True, sample_index=70_000, f_ref=30e3))
+    # F_ref 30 kN / 0.005 kN = 6000 = 0x1770 in bits 48-63; CRC 0xC6 (profile 1 over data ID 0xFB01)
+    assert bytes(msg.data) == bytes.fromhex("c610701100207017")
 
 
 def test_golden_sensor_frames():
@@ -349,18 +353,18 @@ def test_worst_case_frame_lengths_from_the_literature():
 def test_bus_load_at_the_nominal_loop_rate_is_at_most_60_percent():
     load = bus_load()
     assert load.loop_rate_hz == 1000.0 and load.bitrate == 1_000_000
-    # four loop frames (6 + 3 x 8 bytes) at 1 kHz, two status frames at 100 Hz, the power
+    # four loop frames (4 x 8 bytes) at 1 kHz, two status frames at 100 Hz, the power
     # command (4 bytes), the loop timing, the program status, the two correction frames (the k_v
     # estimate, the amplitude control) and two bench frames at 10 Hz (the corrections counted
     # although they are sent only while one is on)
-    assert load.total_percent == pytest.approx(4 * 13.5 - 2.0 + 2 * 1.35 + 0.095 + 6 * 0.135)
+    assert load.total_percent == pytest.approx(4 * 13.5 + 2 * 1.35 + 0.095 + 6 * 0.135)
     assert load.total_percent <= 60.0
 
 
 def test_busload_cli_prints_a_table_and_json(capsys):
     assert hil_main.main(["busload"]) == 0
     table = capsys.readouterr().out
-    assert "SensorForce" in table and "55.60 %" in table
+    assert "SensorForce" in table and "57.60 %" in table
     assert hil_main.main(["busload", "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["within_limit"] is True
@@ -400,14 +404,14 @@ from dbc.errors import (E2ECounterError, E2ECrcError, FrameLengthError, SignalRa
 DB = load_database()  # parsed once; each codec below compiles its frames from it in its test
 DBC_TEXT = DBC_PATH.read_text()
 #          frame type: (CAN id, data ID, DLC)
-FRAMES = {ValveCommand: (0x100, 0xFB01, 6), SensorHydraulic: (0x110, 0xFB10, 8),
+FRAMES = {ValveCommand: (0x100, 0xFB01, 8), SensorHydraulic: (0x110, 0xFB10, 8),
           SensorMotion: (0x111, 0xFB11, 8), SensorForce: (0x112, 0xFB12, 8),
           HydraulicCommand: (0x180, 0xFB18, 4), ControllerStatus: (0x200, 0xFB20, 8),
           SupervisorStatus: (0x201, 0xFB21, 8), LoopTiming: (0x202, 0xFB22, 8),
           ProgramStatus: (0x203, 0xFB23, 8), LawAdaptation: (0x204, 0xFB24, 8),
           AmplitudeControl: (0x205, 0xFB25, 8), BenchCommand: (0x300, 0xFB30, 8),
           BenchReference: (0x301, 0xFB31, 8)}
-GOLDEN_VALVE = bytes.fromhex("541070110020")  # test_golden_valve_command's frame (counter 0)
+GOLDEN_VALVE = bytes.fromhex("7310701100200000")  # test_golden_valve_command's frame (counter 0)
 STATUS = ControllerStatus(state="active", law="pi", switch="spool", feedback="cell", saturated=False,
                           branch=0, fault_code=0, error=0.0, f_ref=0.0)
 
@@ -559,8 +563,8 @@ def test_encoded_messages_are_classic_standard_data_frames_of_the_dbc_length():
 
 def test_every_way_of_encoding_a_frame_advances_its_one_counter():
     codec = _fresh()
-    values = (0.25, True, 70_000)
-    odd = (Fraction(1, 4), True, 70_000)  # not the fast path's plain case: the full encoding packs it
+    values = (0.25, True, 70_000, 0.0)
+    odd = (Fraction(1, 4), True, 70_000, 0)  # not the fast path's plain case: the full encoding packs it
     fast = codec.values_encoder(ValveCommand)
     messages = [codec.encode_values(ValveCommand, values), codec.encode_values(ValveCommand, odd),
                 fast(values), fast(odd), codec.encode(ValveCommand(u_v=0.25, enable=True, sample_index=70_000)),
@@ -571,7 +575,7 @@ def test_every_way_of_encoding_a_frame_advances_its_one_counter():
     assert {receiver.decode_valve_command(m) for m in messages} == {ValveCommand(u_v=8192 / 32767, sample_index=4_464)}
     assert bytes(BenchCodec().values_encoder(ValveCommand)(odd).data) == GOLDEN_VALVE
     assert bytes(BenchCodec().encode_values(ValveCommand, odd).data) == GOLDEN_VALVE
-    for refused in ((1.5, True, 0), (Fraction(3, 2), True, 0), (0.0, 2, 0)):
+    for refused in ((1.5, True, 0, 0.0), (Fraction(3, 2), True, 0, 0.0), (0.0, 2, 0, 0.0), (0.0, True, 0, 151e3)):
         with pytest.raises(EncodeError, match="ValveCommand"):
             codec.encode_values(ValveCommand, refused)
         with pytest.raises(EncodeError, match="ValveCommand"):
@@ -724,8 +728,8 @@ def test_length_and_crc_failures_say_what_was_received():
     data = bytes(codec.encode(ValveCommand(u_v=0.25)).data)
     with pytest.raises(FrameLengthError) as err:
         codec.decode(can.Message(arbitration_id=0x100, is_extended_id=False, data=data[:5]))
-    assert str(err.value) == "frame ValveCommand: length check failed: 5 data bytes, the DBC defines 6"
-    assert (err.value.frame, err.value.expected, err.value.received) == ("ValveCommand", 6, 5)
+    assert str(err.value) == "frame ValveCommand: length check failed: 5 data bytes, the DBC defines 8"
+    assert (err.value.frame, err.value.expected, err.value.received) == ("ValveCommand", 8, 5)
     bad = bytes([data[0] ^ 0x01]) + data[1:]
     with pytest.raises(E2ECrcError) as err:
         codec.decode(can.Message(arbitration_id=0x100, is_extended_id=False, data=bad))
@@ -750,6 +754,7 @@ def test_decoded_values_outside_the_dbc_range_or_value_table_are_refused():
         (SupervisorStatus, {14: (4, 9)}, "RefusalReason = 9 is not in its value table"),
         (ValveCommand, {32: (16, -32_768)}, f"ValveVoltage = {-32_768 * 0.0003051850947599719} is outside the DBC "
                                             f"range [-10, 10]"),
+        (ValveCommand, {48: (16, 30_001)}, f"ForceReference = {30_001 * 0.005} is outside the DBC range [-150, 150]"),
     ]
     for frame_type, raws, problem in cases:
         with pytest.raises(SignalRangeError) as err:

@@ -142,13 +142,13 @@ def test_a_sender_with_the_wrong_data_id_is_refused():
         BenchCodec().decode(msg)
 
 
-@pytest.mark.parametrize("length", [0, 5, 7, 8])
+@pytest.mark.parametrize("length", [0, 5, 6, 7])
 def test_a_frame_of_the_wrong_length_is_refused(length):
-    msg = _stream(1)[0]  # DLC 6
-    data = (bytes(msg.data) + bytes(8))[:length]
+    msg = _stream(1)[0]  # DLC 8
+    data = bytes(msg.data)[:length]
     with pytest.raises(FrameLengthError) as err:
         BenchCodec().decode(_with_data(msg, data))
-    assert (err.value.frame, err.value.expected, err.value.received) == ("ValveCommand", 6,
+    assert (err.value.frame, err.value.expected, err.value.received) == ("ValveCommand", 8,
                                                                          length)
 
 

@@ -1168,6 +1168,31 @@ def test_controller_status_clips_the_error_at_300_kn_and_the_reference_at_150_kn
                                                           ("active", 220e3, 120e3)]
 
 
+def test_every_valve_command_carries_the_reference_of_its_step_0_with_the_loop_open_clipped_at_150_kn():
+    """The bench PC sees every sample's reference (and so its error) in the ValveCommand."""
+    link = Link(reference_mode="sine", cycles=0, enable=False)
+    link.deliver([link.pc.encode(BenchReference(amplitude=1e3, frequency=20.0))], 0.0)
+    opened = link.run(range(3))  # not enabled: the loop is open
+    assert [c.f_ref for k in opened for c in opened[k]] == [0.0, 0.0, 0.0]
+    link.command = replace(link.command, enable=True)
+    link.bench_pc(3 * DT)
+    link.run(range(3, 20))
+    assert link.fw.state == S.ACTIVE
+    seen = []
+    for k in range(20, 60):
+        (command,) = valve(link.sample(k))
+        assert command.f_ref == pytest.approx(link.sup.f_ref, abs=2.5)  # the DBC's 5 N steps
+        seen.append(command.f_ref)
+    assert len(set(seen)) > 20  # the program's reference moves: not a constant
+    step = link.sup.on_sample
+    forced = ((400e3, 150e3), (-400e3, -150e3), (149e3, 149e3), (math.nan, 0.0))
+    for k, (f_ref, shown) in enumerate(forced, start=60):
+        link.sup.on_sample = lambda sample, now, f_ref=f_ref: replace(step(sample, now), f_ref=f_ref)
+        (command,) = valve(link.sample(k))
+        assert (command.f_ref, command.sample_index) == (shown, k) and command.enable
+        assert command.u_v == pytest.approx(link.fw.last_command.u_v, abs=2e-4) and command.u_v != 0.0  # not the safe one
+
+
 def test_controller_status_branch_is_the_laws_while_closed_and_0_once_open():
     """comp1 (spool switching) on the sine: the supply branch, +1; after a sensor timeout (the loop
     open, the last output still the law's) Saturated and Branch are 0."""

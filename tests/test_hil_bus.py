@@ -93,6 +93,10 @@ def test_a_recorded_run_holds_every_sample_as_the_run_saw_it_and_the_seed_sines_
         np.testing.assert_array_equal(samples[field][first:], getattr(trace, field), err_msg=field)
     np.testing.assert_array_equal(samples["u_v"][first:], trace.u_v)
     assert samples["answered"].all()
+    # every sample's reference, as its ValveCommand carried it (the DBC's 5 N steps), and the error
+    np.testing.assert_allclose(samples["f_ref"][first:], trace.f_ref, rtol=0, atol=2.5)
+    np.testing.assert_allclose(samples["f_error"][first:], trace.error, rtol=0, atol=2.5 + 1.0)
+    assert np.ptp(samples["f_ref"][first:]) > 50e3  # the seed sine's 2 x 30 kN, not a constant
     # The seed sine (30 kN, 1 Hz): its first whole period, counted by mean crossings.
     cycles = rec["cycles"]
     assert list(cycles["cycle"]) == [1]

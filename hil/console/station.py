@@ -22,8 +22,9 @@ SCOPE_SIGNALS = ("f_ref", "f_feedback", "f_error", "u_v", "x_v", "p_a", "p_b", "
 UNITS_SHOWN = {"f_ref": ("kN", 1e-3), "f_feedback": ("kN", 1e-3), "f_error": ("kN", 1e-3), "u_v": ("-", 1.0),
                "x_v": ("-", 1.0), "p_a": ("bar", 1e-5), "p_b": ("bar", 1e-5), "p_s": ("bar", 1e-5),
                "x_p": ("mm", 1e3)}
-_SAMPLE_COLUMNS = {name: column("samples", name) for name in ("k", "f_feedback", "u_v", "x_v", "p_a", "p_b",
-                                                              "p_s", "x_p")}
+_SAMPLE_COLUMNS = {name: column("samples", name) for name in ("k", "f_ref", "f_feedback", "f_error", "u_v", "x_v",
+                                                              "p_a", "p_b", "p_s", "x_p")}
+_SAMPLE_REF = column("samples", "f_ref")
 _P_S = column("samples", "p_s")
 _STATUS_REF, _STATUS_ERR = column("status", "f_ref"), column("status", "f_error")
 _STATUS_STATE, _STATUS_FAULT = column("status", "state"), column("status", "fault_code")
@@ -254,7 +255,8 @@ class Station:
             t = k * self.dt
             f = row[c["f_feedback"]]
             values = {name: row[i] for name, i in c.items() if name != "k"}
-            values["f_ref"], values["f_error"] = self._f_ref, self._f_error
+            if math.isnan(row[_SAMPLE_REF]):  # unanswered, or a rig's valve frame: the status's (100 Hz)
+                values["f_ref"], values["f_error"] = self._f_ref, self._f_error
             self.scope.add(t, values)
             self.meter.add(f if self.meter.signal == "f_feedback" else values.get(self.meter.signal, math.nan), k, t)
             self.samples += 1
