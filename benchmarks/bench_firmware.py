@@ -49,13 +49,20 @@ scenario, frames, sleep_s, defer, rt_cpu = pickle.load(open(sys.argv[1], "rb"))
 rt = "plain"
 if rt_cpu is not None:  # as a real-time node runs its loop (benchio.realtime.realtime_setup)
     import ctypes, os
-    try:
-        os.sched_setaffinity(0, {rt_cpu})
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
-        ctypes.CDLL(None, use_errno=True).mlockall(3)  # MCL_CURRENT | MCL_FUTURE
-        rt = f"SCHED_FIFO 50 on CPU {rt_cpu}"
-    except OSError as exc:
-        rt = f"not permitted ({exc})"
+    got = []
+    for what, setup in ((f"pinned to CPU {rt_cpu}", lambda: os.sched_setaffinity(0, {rt_cpu})),
+                        ("SCHED_FIFO 50", lambda: os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50)))):
+        try:
+            setup()
+            got.append(what)
+        except OSError as exc:
+            got.append(f"not {what} ({exc.strerror})")
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.mlockall(3) == 0:  # MCL_CURRENT | MCL_FUTURE; -1 and errno on a refusal
+        got.append("memory locked")
+    else:
+        got.append(f"memory not locked ({os.strerror(ctypes.get_errno())})")
+    rt = ", ".join(got)
 from dbc import BenchCodec
 from hil.closed_loop import controller_config_for
 from hil.scenarios import get_scenario
@@ -192,7 +199,7 @@ def main() -> None:
             finally:
                 release_cpus()
             if awake is not None:
-                print(f"  (as a real-time node: {now['rt']}, memory locked; {awake})")
+                print(f"  (as a real-time node: {now['rt']}; {awake})")
             ref = _stats(before["times"]) if before else None
             if before:
                 print(_row(f"before ({BASELINE_REF}), {what}", ref))

@@ -73,8 +73,8 @@ class RecordingWriter:
         """One row of ``table``, its values in the table's channel order (a row of another width
         is refused: the file's columns would no longer line up)."""
         if len(row) != len(self.tables[table]):
-            raise ValueError(f"a row of table {table!r} has {len(self.tables[table])} values, not {len(row)}: "
-                             f"{', '.join(c.name for c in self.tables[table])}")
+            raise ValueError(f"a row of table {table!r} has {len(row)} values, not the table's "
+                             f"{len(self.tables[table])}: {', '.join(c.name for c in self.tables[table])}")
         block = self._blocks[table]
         block.append(row)
         if len(block) >= self.block_rows:

@@ -180,7 +180,7 @@ def test_a_row_of_the_wrong_width_is_refused_and_the_file_keeps_its_columns_in_l
     path = tmp_path / "r.h5"
     with RecordingWriter(path, {}, block_rows=10) as writer:
         writer.append("samples", (0, 0.0, *range(8), 0.0, 0.0, 0.0, 0.0, 1, 1))
-        with pytest.raises(ValueError, match="table 'samples' has 16 values, not 14: k, t, p_a"):
+        with pytest.raises(ValueError, match="table 'samples' has 14 values, not the table's 16: k, t, p_a"):
             writer.append("samples", (1, DT, *range(8), 0.0, 0.0, 1, 1))
     rec = read_recording(path)
     assert {name: len(values) for name, values in rec["samples"].items()} == {c.name: 1 for c in TABLES["samples"]}
@@ -386,6 +386,7 @@ def test_on_a_rig_with_its_own_dbc_a_sync_sample_and_its_valve_frame_make_one_ro
     assert first[column("samples", "v_p")] == 0.0 and second[column("samples", "v_p")] > 0.0  # x_p rose
     assert second[column("samples", "u_v")] == pytest.approx(-0.5, abs=1e-3)
     assert second[column("samples", "valve_enable")] == 1 and second[column("samples", "answered")] == 1
+    assert math.isnan(second[column("samples", "f_ref")]) and math.isnan(second[column("samples", "f_error")])
     assert second[column("samples", "t")] == pytest.approx(DT + 1e-4)  # the completing frame's bus time
     broken = period(2, 0.0122, 0.1)
     broken[1] = stamped(can.Message(arbitration_id=broken[1].arbitration_id, data=bytes(broken[1].data)[:-1],

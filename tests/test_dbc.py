@@ -73,7 +73,7 @@ samples = st.builds(TransducerSample, sample_index=index16, p_a=si("p_a"), p_b=s
                     p_s=si("p_s"), p_t=si("p_t"), x_p=si("x_p"), v_p=si("v_p"), x_v=si("x_v"),
                     f_cell=si("f_cell"))
 FRAME_VALUES = st.one_of(
-    st.builds(ValveCommand, u_v=si("u_v"), enable=st.booleans(), sample_index=index16),
+    st.builds(ValveCommand, u_v=si("u_v"), enable=st.booleans(), sample_index=index16, f_ref=si("f_ref")),
     st.builds(SensorHydraulic, sample_index_low=index16, p_a=si("p_a"), p_b=si("p_b"),
               p_s=si("p_s")),
     st.builds(SensorMotion, sample_index_low=index16, x_p=si("x_p"), v_p=si("v_p"),
@@ -705,7 +705,7 @@ def test_frames_of_another_kind_are_refused_by_name():
     data = bytes(genuine.data)
     for kind, msg in (("error", can.Message(arbitration_id=0x100, is_extended_id=False, is_error_frame=True,
                                             data=data)),
-                      ("remote", can.Message(arbitration_id=0x100, is_extended_id=False, is_remote_frame=True, dlc=6)),
+                      ("remote", can.Message(arbitration_id=0x100, is_extended_id=False, is_remote_frame=True, dlc=8)),
                       ("extended-id", can.Message(arbitration_id=0x100, is_extended_id=True, data=data)),
                       ("CAN FD", can.Message(arbitration_id=0x100, is_extended_id=False, is_fd=True, data=data))):
         for decode in (codec.decode, codec.decode_valve_command):

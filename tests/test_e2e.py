@@ -154,8 +154,8 @@ def test_a_frame_of_the_wrong_length_is_refused(length):
 
 @pytest.mark.parametrize("msg", [
     can.Message(arbitration_id=0x7FF, is_extended_id=False, data=bytes(8)),
-    can.Message(arbitration_id=0x100, is_extended_id=True, data=bytes(6)),
-    can.Message(arbitration_id=0x100, is_extended_id=False, is_remote_frame=True, dlc=6),
+    can.Message(arbitration_id=0x100, is_extended_id=True, data=bytes(8)),
+    can.Message(arbitration_id=0x100, is_extended_id=False, is_remote_frame=True, dlc=8),
 ])
 def test_frames_the_dbc_does_not_define_are_refused(msg):
     with pytest.raises(UnknownFrameError):
