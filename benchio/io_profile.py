@@ -220,11 +220,33 @@ def load_profile(path: Path | str) -> IOProfile:
     mode = v["sample.closed_by"]
     closing, index = _sample(path, db, mode, v)
     frames = _frames(path, db, data.get("frames", {}), inputs, status, valve, enable)
+    _check_no_bench_id(path, db, inputs, valve, enable, closing if mode == "sync" else None)
     baud = db.dbc.attributes.get("Baudrate") if db.dbc else None
     return IOProfile(path=path, name=v["name"] or path.stem, dbc_path=dbc_path, database=db,
                      bitrate=int(baud.value) if baud else 1_000_000, closed_by=mode, closing=closing, index=index,
                      window_s=v["sample.window_ms"], inputs=inputs, status=status, valve=valve, enable=enable,
                      echo=echo, frames=frames, velocity_filter_hz=v["derived.velocity_filter_hz"])
+
+
+# The bench DBC's frames a profile replaces (the transducers' and the valve driver's): a rig's own
+# frame may have one of their ids. Every other bench frame (the bench PC's, the firmware's statuses)
+# is on the same bus beside the rig's, and a rig frame with its id would be taken for it.
+BENCH_IO_FRAMES = ("SensorHydraulic", "SensorMotion", "SensorForce", "ValveCommand")
+
+
+def _check_no_bench_id(path: Path, db, inputs: dict, valve: SignalRef, enable: SignalRef, sync: str | None) -> None:
+    """ProfileError, naming the key, if a frame of the rig has the id of a bench PC or status frame."""
+    from dbc.database import load_database
+
+    bench = {m.frame_id: m.name for m in load_database().messages if m.name not in BENCH_IO_FRAMES}
+    keys = [(f"inputs.{name}", ref.message) for name, ref in inputs.items()]
+    keys += [("valve.command", valve.message), ("valve.enable", enable.message)]
+    keys += [("sample.sync", sync)] if sync else []
+    for key, message in keys:
+        frame_id = db.get_message_by_name(message).frame_id
+        if frame_id in bench:
+            raise ProfileError(path, key, f"its frame {message} has id 0x{frame_id:03X}, the id of the bench DBC's "
+                                          f"{bench[frame_id]} (a bench PC or status frame on the same bus)")
 
 
 def _valve_factor(path: Path, db, valve: SignalRef, full_scale: str) -> float:

@@ -56,19 +56,14 @@ class RigSampleReader:
     """Frames in, samples and their commands out; see the module docstring.
 
     ``dt``: the control period [s] (the derived velocity's); ``lockstep``: the run's mode (how
-    the firmware counts a SYNC sent again, and whether the answer window applies). ValueError if
-    a frame of the rig has the id of a bench PC or status frame of dbc/bench.dbc."""
+    the firmware counts a SYNC sent again, and whether the answer window applies). A frame of the
+    rig never has the id of a bench PC or status frame: load_profile refuses such a profile."""
 
     def __init__(self, profile: IOProfile, *, dt: float, lockstep: bool):
         self.codec = RigCodec(profile)
         bench = BenchCodec()
         self._bench_io = {bench.frame_id(t) for t in (SensorHydraulic, SensorMotion, SensorForce, ValveCommand)}
         self._driver_ids = {self.codec.valve_id, self.codec.enable_id}
-        rig_ids = set(self.codec.inputs) | self._driver_ids | ({self.codec.sync_id} - {None})
-        clash = rig_ids & set(bench.frame_ids()) - self._bench_io
-        if clash:
-            raise ValueError(f"the profile's frame 0x{min(clash):03X} has the id of a bench PC or status frame "
-                             "of dbc/bench.dbc")
         self._on_sync = profile.closed_by == "sync"
         self._closing = profile.closing
         self._window_s = None if lockstep else profile.window_s

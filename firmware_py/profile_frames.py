@@ -83,11 +83,7 @@ class ProfileFrames(FirmwareFrames):
         self._sensor_ids = set(self._frame_sensors)
         self._foreign_ids = set(self._sensor_path) | {self.codec.frame_id(ValveCommand)}
         self._foreign_ids |= {self.rig.valve_id, self.rig.enable_id} | ({self.rig.sync_id} - {None})
-        self._sensor_path = {}
-        clash = set(self.rig.inputs) & set(self.codec.frame_ids()) - self._foreign_ids
-        if clash:
-            raise ValueError(f"the profile's frame 0x{min(clash):03X} has the id of a bench PC or status frame "
-                             "of dbc/bench.dbc")
+        self._sensor_path = {}  # (a rig frame never has a bench PC or status frame's id: load_profile checks)
 
     # -- SYNC ----------------------------------------------------------------------------------------
     def sync(self, now: float) -> list[can.Message]:

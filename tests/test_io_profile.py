@@ -75,6 +75,28 @@ def test_a_broken_profile_names_the_key(tmp_path, edit, key, words):
     assert info.value.key == key and words in str(info.value)
 
 
+@pytest.mark.parametrize("frame_id, bench_id, key, bench_frame", [
+    (389, 0x200, "inputs.x_p", "ControllerStatus"),  # LVDT_TPDO
+    (784, 0x300, "valve.enable", "BenchCommand"),  # ServoAmp_Control
+    (528, 0x180, "valve.command", "HydraulicCommand"),  # ServoAmp_RPDO
+    (128, 0x301, "sample.sync", "BenchReference"),  # SYNC
+])
+def test_a_rig_frame_with_the_id_of_a_bench_pc_or_status_frame_is_refused_naming_the_key(
+        tmp_path, frame_id, bench_id, key, bench_frame):
+    """The rig's frames share the bus with the bench PC's and the firmware's statuses: an id in
+    common would be taken for the other frame (the bench DBC's sensor frames and ValveCommand are
+    the ones a profile replaces, and may share)."""
+    dbc = (ROOT / "dbc" / "foreign_rig.dbc").read_text()
+    assert f"BO_ {frame_id} " in dbc
+    (tmp_path / "rig.dbc").write_text(dbc.replace(f"BO_ {frame_id} ", f"BO_ {bench_id} "))
+    path = tmp_path / "rig.toml"
+    path.write_text(FOREIGN.read_text().replace('"../dbc/foreign_rig.dbc"', f'"{tmp_path / "rig.dbc"}"'))
+    with pytest.raises(ProfileError) as info:
+        load_profile(path)
+    assert info.value.key == key and f"the bench DBC's {bench_frame}" in str(info.value)
+    assert load_profile(BENCH).inputs  # the bench's own profile: its frames are the ones it replaces
+
+
 def test_every_cli_refuses_a_broken_profile_with_status_2_naming_the_key(tmp_path):
     path = tmp_path / "rig.toml"
     path.write_text(FOREIGN.read_text().replace('"../dbc/foreign_rig.dbc"', f'"{ROOT / "dbc" / "foreign_rig.dbc"}"')
