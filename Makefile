@@ -38,17 +38,23 @@ $(CONSOLE_STAMP): hil/console/static/package.json
 	  cd hil/console/static && npm install --no-audit --no-fund --loglevel=error && touch $(CURDIR)/$@; \
 	else echo "npm not found: the console's scope library (uplot) is not installed; its browser test will skip"; fi
 
-# Headless Chromium and its driver for the console's browser test (Debian's packages; root and
-# apt-get needed, else the test skips with the reason).
-browser-deps:
-	@if command -v chromium >/dev/null && command -v chromedriver >/dev/null; then :; \
+# $(call apt_install,COMMANDS,PACKAGES,WHAT SKIPS WITHOUT THEM): Debian's PACKAGES installed
+# unless every one of COMMANDS is on the PATH (root and apt-get needed; the package lists are
+# updated only if the first try fails); where that cannot be done, a line says what skips.
+define apt_install
+	@if $(foreach c,$(1),command -v $(c) >/dev/null &&) true; then :; \
 	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
-	  echo "installing chromium and chromium-driver (apt) for the console's browser test"; \
-	  { DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null 2>&1 \
+	  echo "installing $(2) (apt), without which $(3)"; \
+	  { DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(2) >/dev/null 2>&1 \
 	    || { apt-get update -qq >/dev/null 2>&1 && \
-	         DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null; }; } \
-	    || echo "apt-get could not install chromium: the browser test will skip"; \
-	else echo "chromium/chromedriver not installed (needs root and apt-get): the browser test will skip"; fi
+	         DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(2) >/dev/null; }; } \
+	    || echo "apt-get could not install $(2): $(3)"; \
+	else echo "$(1) not installed (needs root and apt-get): $(3)"; fi
+endef
+
+# Headless Chromium and its driver for the console's browser test.
+browser-deps:
+	$(call apt_install,chromium chromedriver,chromium chromium-driver,the browser test will skip)
 
 bench: $(STAMP) bench-deps
 	$(PY) -m benchmarks
@@ -57,14 +63,7 @@ bench: $(STAMP) bench-deps
 # loop. Root and apt-get needed, else that benchmark skips, saying so.
 .PHONY: bench-deps
 bench-deps:
-	@if command -v cyclictest >/dev/null; then :; \
-	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
-	  echo "installing rt-tests (apt) for cyclictest"; \
-	  { DEBIAN_FRONTEND=noninteractive apt-get install -y -qq rt-tests >/dev/null 2>&1 \
-	    || { apt-get update -qq >/dev/null 2>&1 && \
-	         DEBIAN_FRONTEND=noninteractive apt-get install -y -qq rt-tests >/dev/null; }; } \
-	    || echo "apt-get could not install rt-tests: bench_machine will skip"; \
-	else echo "cyclictest not installed (needs root and apt-get): bench_machine will skip"; fi
+	$(call apt_install,cyclictest,rt-tests,bench_machine will skip)
 
 # SocketCAN for HIL on a Linux PC. Needs root and a kernel with CAN (many containers, WSL and
 # this project's CI machine have none: then the HIL runs use the fallback bus).
