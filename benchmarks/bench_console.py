@@ -4,7 +4,9 @@
 it, so the pace of its samples is the loop's measure here), the seed sine playing under the ff
 law; then, side by side in this run, WINDOW_S seconds with no browser attached and WINDOW_S
 seconds with headless Chromium showing the page: the console's CPU use (its own process), the
-samples per second of wall time, and the firmware's per-sample processing time (LoopTiming).
+samples per second of wall time, the samples the console lost (it fell behind and the local bus
+dropped its frames: gaps in the sample index), and the firmware's per-sample processing time
+(LoopTiming).
 Then the same two windows with the bench in real time (``--mode realtime``: 1 kHz on the wall
 clock, plant and firmware SCHED_FIFO on a CPU each, the console a normal process on either): the
 firmware's processing time and deadline misses (its LoopTiming, cumulative since it started) are
@@ -66,6 +68,7 @@ def _window(url: str) -> dict:
     b = _stats(url)
     wall = b["wall_s"] - a["wall_s"]
     return {"cpu_percent": 100 * (b["cpu_s"] - a["cpu_s"]) / wall, "samples_per_s": (b["samples"] - a["samples"]) / wall,
+            "lost_per_s": (b["samples_lost"] - a["samples_lost"]) / wall,
             "updates_per_s": (b["updates_sent"] - a["updates_sent"]) / wall, "timing": b["firmware_timing"],
             "timing_before": a["firmware_timing"], "rss_mb": b["max_rss_mb"], "state": b["state"],
             "first_out": b["first_out"]}
@@ -136,12 +139,13 @@ def _us(value) -> str:
 
 def _table(mode: str, alone: dict, watched: dict) -> None:
     print(f"console --sim --mode {mode}, seed sine under ff; {WINDOW_S:g} s each, side by side")
-    print(f"{'':22s} {'console CPU':>12s} {'samples/s':>10s} {'updates/s':>10s} {'fw p99 µs':>10s} {'fw max µs':>10s} "
-          f"{'misses':>7s}  state at the end")
+    print(f"{'':22s} {'console CPU':>12s} {'samples/s':>10s} {'lost/s':>7s} {'updates/s':>10s} {'fw p99 µs':>10s} "
+          f"{'fw max µs':>10s} {'misses':>7s}  state at the end")
     for name, w in (("no browser", alone), ("headless Chromium", watched)):
         t = w["timing"] or {}
         state = w["state"] if w["state"] == "active" else f"{w['state']}, first-out {w['first_out']}: FAILED"
-        print(f"{name:22s} {w['cpu_percent']:11.1f}% {w['samples_per_s']:10.0f} {w['updates_per_s']:10.1f} "
+        print(f"{name:22s} {w['cpu_percent']:11.1f}% {w['samples_per_s']:10.0f} {w['lost_per_s']:7.0f} "
+              f"{w['updates_per_s']:10.1f} "
               f"{_us(t.get('p99_us')):>10} {_us(t.get('max_us')):>10} {_misses(w):>7s}  {state}")
     print(f"loop pace with a browser / without: {watched['samples_per_s'] / alone['samples_per_s']:.2f}x; console "
           f"resident {watched['rss_mb']:.0f} MB")

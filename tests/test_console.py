@@ -118,10 +118,24 @@ def test_a_scope_bucket_is_the_envelope_of_every_sample_since_the_last_update(va
     buckets = ScopeBuckets()
     for i, x in enumerate(values):
         buckets.add(i * 1e-3, {"f": x})
-    b = buckets.take()
+    (b,) = buckets.take()
     assert (b["min"]["f"], b["max"]["f"]) == (min(values), max(values))
     assert (b["t0"], b["t1"]) == (0.0, (len(values) - 1) * 1e-3)
-    assert buckets.take() is None
+    # drawn in the order the signal reached them: the trace keeps the signal's direction
+    rising = values.index(min(values)) <= values.index(max(values))
+    assert (b["first"]["f"], b["second"]["f"]) == ((min(values), max(values)) if rising else (max(values), min(values)))
+    assert buckets.take() == []
+
+
+def test_a_falling_signal_is_drawn_falling_and_a_rising_one_rising():
+    """A sine drawn as min-then-max buckets showed a sawtooth on its falling half."""
+    buckets = ScopeBuckets()
+    for i in range(30):
+        buckets.add(i * 1e-3, {"down": -100.0 * i, "up": 100.0 * i, "gap": math.nan})
+    (b,) = buckets.take()
+    assert (b["first"]["down"], b["second"]["down"]) == (0.0, -2900.0)
+    assert (b["first"]["up"], b["second"]["up"]) == (0.0, 2900.0)
+    assert "gap" not in b["first"] and "gap" not in b["min"]  # no finite value: no point (a gap in the trace)
 
 
 @settings(max_examples=30, deadline=None)
@@ -144,11 +158,27 @@ def test_the_scope_and_meter_take_samples_from_the_recorders_rows():
     s.take_row("status", (0.0, 0, 20e3, 100.0, int(BenchState.ACTIVE), 0, 0))
     for k in range(5):  # each sample with the reference its command carried
         s.take_row("samples", sample_row(k, 1000.0 * k, p_a=1e5 * k, f_ref=1500.0 * k, f_error=500.0 * k))
-    b = s.scope.take()
+    (b,) = s.scope.take()
     assert (b["min"]["f_feedback"], b["max"]["f_feedback"]) == (0.0, 4000.0)
     assert b["max"]["p_a"] == 4e5
     assert (b["min"]["f_ref"], b["max"]["f_ref"], b["max"]["f_error"]) == (0.0, 6000.0, 2000.0)  # not the status's
     assert s.view()["meter"]["current"] == 4000.0 and s.view()["state"] == "active"
+
+
+def test_lost_samples_break_the_trace_and_are_counted():
+    """A console that fell behind gets no frames for a while (the local bus drops them for a
+    receiver that does not keep up): the scope shows the gap, not a line across it."""
+    s = station()
+    for k in (*range(0, 5), *range(9, 12), 12, 20):  # 4 lost after 4, 7 after 12
+        s.take_row("samples", sample_row(k, 1000.0 * k))
+    buckets = s.scope.take()
+    assert [(round(b["t0"] * 1e3), round(b["t1"] * 1e3), b["gap_before"]) for b in buckets] == [
+        (0, 4, False), (9, 12, True), (20, 20, True)]  # ms
+    assert [(b["first"]["f_feedback"], b["second"]["f_feedback"]) for b in buckets] == [
+        (0.0, 4000.0), (9000.0, 12000.0), (20000.0, 20000.0)]
+    assert s.view()["samples_lost"] == 4 + 7 and s.samples == 10
+    s.take_row("samples", sample_row(21, 0.0))
+    assert [b["gap_before"] for b in s.scope.take()] == [False]  # the next update: no gap
 
 
 def test_samples_without_a_reference_of_their_own_show_the_last_status_reference():
@@ -156,7 +186,7 @@ def test_samples_without_a_reference_of_their_own_show_the_last_status_reference
     s.take_row("status", (0.0, 0, 20e3, 100.0, int(BenchState.ACTIVE), 0, 0))
     for k in range(3):  # unanswered samples, or a rig's valve frame: f_ref NaN in the recorder's row
         s.take_row("samples", sample_row(k, 1000.0 * k, f_ref=math.nan, f_error=math.nan))
-    b = s.scope.take()
+    (b,) = s.scope.take()
     assert (b["min"]["f_ref"], b["max"]["f_ref"], b["max"]["f_error"]) == (20e3, 20e3, 100.0)
 
 

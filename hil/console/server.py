@@ -118,7 +118,8 @@ class ConsoleServer:
         usage = resource.getrusage(resource.RUSAGE_SELF)
         with self.lock:
             view = self.station.view()
-        return web.json_response({"samples": view["samples"], "firmware_timing": view["timing"],
+        return web.json_response({"samples": view["samples"], "samples_lost": view["samples_lost"],
+                                  "firmware_timing": view["timing"],
                                   "state": view["state"], "first_out": view["first_out"],
                                   "cpu_s": usage.ru_utime + usage.ru_stime, "wall_s": time.monotonic() - self.started,
                                   "updates_sent": self.updates_sent, "browsers": len(self.sockets),

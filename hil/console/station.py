@@ -38,34 +38,63 @@ class ConsoleRequestError(ValueError):
 
 class ScopeBuckets:
     """Min/max of each signal over the samples since the last :meth:`take` (one display update):
-    every control sample reaches the screen, as the envelope of its bucket."""
+    every control sample reaches the screen, as the envelope of its bucket. The page draws each
+    bucket as two points, at its first and last sample: ``first``, the extreme the signal reached
+    first, then ``second``, the other (a falling signal: its max, then its min), so that the trace
+    keeps the signal's direction. A sample that follows lost ones (``after_gap``) closes the bucket
+    and opens one with ``gap_before``: the page breaks the trace there rather than draw a line
+    across samples it never got."""
 
     def __init__(self):
+        self._closed: list[dict] = []
+        self._clear()
+
+    def _clear(self) -> None:
+        self._gap_before = False
         self._lo: dict[str, float] = {}
         self._hi: dict[str, float] = {}
+        self._lo_at: dict[str, int] = {}
+        self._hi_at: dict[str, int] = {}
+        self._n = 0
         self._t0: float | None = None
         self._t1: float | None = None
 
-    def add(self, t: float, values: dict[str, float]) -> None:
+    def add(self, t: float, values: dict[str, float], *, after_gap: bool = False) -> None:
+        if after_gap:
+            if self._t0 is not None:
+                self._closed.append(self._bucket())
+                self._clear()
+            self._gap_before = True
         if self._t0 is None:
             self._t0 = t
         self._t1 = t
+        n = self._n = self._n + 1
         lo, hi = self._lo, self._hi
         for name, x in values.items():
             if not math.isfinite(x):
                 continue
             if name not in lo or x < lo[name]:
                 lo[name] = x
+                self._lo_at[name] = n
             if name not in hi or x > hi[name]:
                 hi[name] = x
+                self._hi_at[name] = n
 
-    def take(self) -> dict | None:
-        """The bucket as the page draws it (None if no sample came), and a fresh one."""
-        if self._t0 is None:
-            return None
-        bucket = {"t0": self._t0, "t1": self._t1, "min": self._lo, "max": self._hi}
-        self.__init__()
-        return bucket
+    def take(self) -> list[dict]:
+        """The buckets since the last take, as the page draws them ([] if no sample came; more
+        than one where samples were lost), and a fresh one."""
+        out, self._closed = self._closed, []
+        if self._t0 is not None:
+            out.append(self._bucket())
+        self._clear()
+        return out
+
+    def _bucket(self) -> dict:
+        lo, hi, lo_at, hi_at = self._lo, self._hi, self._lo_at, self._hi_at
+        rising = {name: lo_at[name] <= hi_at[name] for name in lo}
+        return {"t0": self._t0, "t1": self._t1, "min": lo, "max": hi, "gap_before": self._gap_before,
+                "first": {name: lo[name] if up else hi[name] for name, up in rising.items()},
+                "second": {name: hi[name] if up else lo[name] for name, up in rising.items()}}
 
 
 class Meter:
@@ -141,6 +170,8 @@ class Station:
     first_out: int = 0
     message: str = ""
     samples: int = 0
+    samples_lost: int = 0  # samples the console never got (a gap in the sample index)
+    _last_k: int | None = None
     _f_ref: float = math.nan
     _p_s: float = math.nan
     _f_error: float = math.nan
@@ -257,7 +288,11 @@ class Station:
             values = {name: row[i] for name, i in c.items() if name != "k"}
             if math.isnan(row[_SAMPLE_REF]):  # unanswered, or a rig's valve frame: the status's (100 Hz)
                 values["f_ref"], values["f_error"] = self._f_ref, self._f_error
-            self.scope.add(t, values)
+            last, self._last_k = self._last_k, k
+            gap = last is not None and k != last + 1
+            if gap and k > last:
+                self.samples_lost += k - last - 1
+            self.scope.add(t, values, after_gap=gap)
             self.meter.add(f if self.meter.signal == "f_feedback" else values.get(self.meter.signal, math.nan), k, t)
             self.samples += 1
             self._p_s = row[_P_S]
@@ -319,6 +354,7 @@ class Station:
             "f_ref_kn": self._f_ref / 1e3 if math.isfinite(self._f_ref) else None,
             "meter": self.meter.view(),
             "samples": self.samples,
+            "samples_lost": self.samples_lost,
             "timing": None if self.timing is None else {
                 "median_us": self.timing.median_us, "p99_us": self.timing.p99_us, "max_us": self.timing.max_us,
                 "deadline_misses": self.timing.deadline_misses},

@@ -76,13 +76,22 @@ function showParameters(id) {
   }
 }
 
+function yRange(u, lo, hi) {
+  if (lo === null || hi === null || !isFinite(lo) || !isFinite(hi)) return [-1, 1];
+  const mid = (lo + hi) / 2, half = Math.max(0.525 * (hi - lo), 0.5);
+  return [mid - half, mid + half];
+}
+
 function makePlot() {
   const names = hello.signals.filter((n) => shown.has(n));
   const opts = {
     width: Math.max(600, $("scope-panel").clientWidth - 30), height: 320,
-    scales: {x: {time: false}},
+    // y: at least one unit (kN, bar, mm) tall, so that a trace at rest does not get axis labels
+    // that all read "0"
+    scales: {x: {time: false}, y: {range: yRange}},
+    // no line across a gap: samples lost, or a signal with no value (no command seen, no status yet)
     series: [{label: "t [s]"}, ...names.map((n) => ({label: `${n} [${hello.units[n][0]}]`, stroke: COLORS[n],
-                                                      width: 1.2, spanGaps: true}))],
+                                                      width: 1.2, spanGaps: false}))],
     axes: [{label: "t [s]"}, {}],
     cursor: {drag: {x: true, y: false}},   // drag to zoom; double-click to zoom out
   };
@@ -92,11 +101,16 @@ function makePlot() {
 }
 
 function addBucket(b) {
-  // Two points per bucket, at its first and last sample: the bucket's min, then its max.
+  // Two points per bucket, at its first and last sample: the extreme the signal reached first,
+  // then the other (min then max while it rises, max then min while it falls). After lost
+  // samples, a null point first: uPlot breaks the line there.
+  if (b.gap_before && times.length > 0) {
+    times.push(b.t0);
+    for (const name of hello.signals) series[name].push(null);
+  }
   times.push(b.t0, b.t1);
   for (const name of hello.signals) {
-    const lo = scaled(name, b.min[name]), hi = scaled(name, b.max[name]);
-    series[name].push(lo, hi);
+    series[name].push(scaled(name, b.first[name]), scaled(name, b.second[name]));
   }
   if (times.length > KEEP_POINTS) {
     const drop = times.length - KEEP_POINTS;
@@ -117,10 +131,11 @@ function redraw() {
 
 function update(msg) {
   stats.updates += 1;
-  if (msg.scope) addBucket(msg.scope);
+  for (const b of msg.scope || []) addBucket(b);
   const v = msg.view;
   stats.lastView = v;
   stats.samples = v.samples;
+  $("lost").textContent = v.samples_lost ? `${v.samples_lost} samples lost (gaps in the trace)` : "";
   $("state").textContent = v.state;
   if (document.activeElement !== $("law")) $("law").value = v.law;
   $("hydraulics").textContent = v.hydraulics;
