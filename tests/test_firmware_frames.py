@@ -1337,6 +1337,10 @@ def test_sensor_frames_the_fast_decoder_refuses_take_the_full_decode():
         assert link.fw.codec.values_decoder(type(link.rx.decode(m, check_counter=False)))(m) is None
     assert valve(link.sample(20, frames)) == valve(twin.sample(20))
     assert link.fw.stats == twin.fw.stats
+    # the sample's time is the one it arrived at, as from the usual frames: the timers agree
+    for now in (20 * DT + 0.5 * DT, 20 * DT + 0.5):  # half a period on; then a silence: the sensor timeout
+        assert link.decode(link.fw.on_timer(now)) == twin.decode(twin.fw.on_timer(now))
+    assert link.fw.state == twin.fw.state == S.FAULT_DISABLED
 
 
 @pytest.mark.parametrize("delta, answered, resyncs, stale", [
