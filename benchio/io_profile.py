@@ -219,8 +219,8 @@ def load_profile(path: Path | str) -> IOProfile:
     echo = _ref(path, db, "valve.echo", v["valve.echo"], None) if v["valve.echo"] else None
     mode = v["sample.closed_by"]
     closing, index = _sample(path, db, mode, v)
-    frames = _frames(path, db, data.get("frames", {}), inputs, status, valve, enable)
-    _check_no_bench_id(path, db, inputs, valve, enable, closing if mode == "sync" else None)
+    frames = _frames(path, db, data.get("frames", {}), inputs, status, valve, enable, echo)
+    _check_no_bench_id(path, db, inputs, status, valve, enable, echo, mode, closing)
     baud = db.dbc.attributes.get("Baudrate") if db.dbc else None
     return IOProfile(path=path, name=v["name"] or path.stem, dbc_path=dbc_path, database=db,
                      bitrate=int(baud.value) if baud else 1_000_000, closed_by=mode, closing=closing, index=index,
@@ -234,14 +234,17 @@ def load_profile(path: Path | str) -> IOProfile:
 BENCH_IO_FRAMES = ("SensorHydraulic", "SensorMotion", "SensorForce", "ValveCommand")
 
 
-def _check_no_bench_id(path: Path, db, inputs: dict, valve: SignalRef, enable: SignalRef, sync: str | None) -> None:
+def _check_no_bench_id(path: Path, db, inputs: dict, status: dict, valve: SignalRef, enable: SignalRef,
+                       echo: SignalRef | None, mode: str, closing: str | None) -> None:
     """ProfileError, naming the key, if a frame of the rig has the id of a bench PC or status frame."""
     from dbc.database import load_database
 
     bench = {m.frame_id: m.name for m in load_database().messages if m.name not in BENCH_IO_FRAMES}
     keys = [(f"inputs.{name}", ref.message) for name, ref in inputs.items()]
+    keys += [(f"status.{name}", ref.message) for name, ref in status.items()]
     keys += [("valve.command", valve.message), ("valve.enable", enable.message)]
-    keys += [("sample.sync", sync)] if sync else []
+    keys += [("valve.echo", echo.message)] if echo else []
+    keys += [("sample.sync" if mode == "sync" else "sample.frame", closing)] if closing else []
     for key, message in keys:
         frame_id = db.get_message_by_name(message).frame_id
         if frame_id in bench:
@@ -286,8 +289,8 @@ def _sample(path: Path, db, mode: str, v: dict) -> tuple[str | None, SignalRef |
     return frame, None
 
 
-def _frames(path: Path, db, table: dict, inputs, status, valve, enable) -> dict[str, FrameSpec]:
-    used = {r.message for r in (*inputs.values(), *status.values(), valve, enable)}
+def _frames(path: Path, db, table: dict, inputs, status, valve, enable, echo) -> dict[str, FrameSpec]:
+    used = {r.message for r in (*inputs.values(), *status.values(), valve, enable, *([echo] if echo else []))}
     out = {}
     for name in table:
         if name not in used:

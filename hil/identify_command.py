@@ -62,6 +62,13 @@ def run(args: argparse.Namespace) -> int:
         config = controller_config_for(scenario, supply_pa=supply)
     except (BenchFileError, ConfigError) as exc:
         return _fail(str(exc))
+    if args.profile:  # a broken profile: one line naming the key, status 2 (as every CLI)
+        from benchio.io_profile import ProfileError, load_profile
+
+        try:
+            load_profile(args.profile)
+        except ProfileError as exc:
+            return _fail(str(exc))
     out = Path(args.out)
     print(f"hil identify: {PROGRAM.name} ({scenario.duration_s:g} s, law comp1, every detector armed)"
           + (f"; plant {', '.join(f'{n} x{f:g}' for n, f in factors.items())}" if factors else ""))

@@ -97,6 +97,26 @@ def test_a_rig_frame_with_the_id_of_a_bench_pc_or_status_frame_is_refused_naming
     assert load_profile(BENCH).inputs  # the bench's own profile: its frames are the ones it replaces
 
 
+@pytest.mark.parametrize("key, line", [
+    ("status.f_cell", 'f_cell = "LoadCell_TPDO.LoadCell_Status"'),  # a status in a frame of its own
+    ("valve.echo", 'enable = "ServoAmp_Control.OutputEnable"'),  # an echo frame
+])
+def test_a_status_or_echo_frame_of_its_own_with_a_bench_id_is_refused_too(tmp_path, key, line):
+    dbc = (ROOT / "dbc" / "foreign_rig.dbc").read_text()
+    dbc = dbc.replace("\nBO_ 784 ", '\nBO_ 512 Diagnostics: 2 LoadCellAmp\n SG_ Word : 0|8@1+ (1,0) [0|255] "" Master\n'
+                      ' SG_ Echo : 8|8@1+ (1,0) [0|255] "" Master\n\nBO_ 784 ', 1)
+    (tmp_path / "rig.dbc").write_text(dbc)
+    text = FOREIGN.read_text().replace('"../dbc/foreign_rig.dbc"', f'"{tmp_path / "rig.dbc"}"')
+    assert line in text
+    text = (text.replace(line, 'f_cell = "Diagnostics.Word"') if key == "status.f_cell"
+            else text.replace(line, line + '\necho = "Diagnostics.Echo"'))
+    path = tmp_path / "rig.toml"
+    path.write_text(text)
+    with pytest.raises(ProfileError) as info:
+        load_profile(path)
+    assert info.value.key == key and "the bench DBC's ControllerStatus" in str(info.value)
+
+
 def test_every_cli_refuses_a_broken_profile_with_status_2_naming_the_key(tmp_path):
     path = tmp_path / "rig.toml"
     path.write_text(FOREIGN.read_text().replace('"../dbc/foreign_rig.dbc"', f'"{ROOT / "dbc" / "foreign_rig.dbc"}"')
@@ -105,6 +125,7 @@ def test_every_cli_refuses_a_broken_profile_with_status_2_naming_the_key(tmp_pat
     for argv in (["firmware_py", "--bus", "local:never-opened", "--profile", str(path)],
                  ["plant_sim", "serve", "--bus", "local:never-opened", "--profile", str(path)],
                  ["hil", "sim", "pi-sine", "--profile", str(path)],
+                 ["hil", "identify", "--profile", str(path), "--out", str(tmp_path / "identify")],
                  ["daq", "record", "--bus", "local:never-opened", "--out", str(tmp_path / "r.h5"), "--profile",
                   str(path)]):
         done = subprocess.run([sys.executable, "-m", *argv], capture_output=True, text=True, env=env, timeout=60,

@@ -1,7 +1,8 @@
 """The console's web server (aiohttp): the page, its script, and one WebSocket per browser.
 
-Every ``1 / UPDATE_HZ`` s the server takes the station's scope bucket (the min and max of every
-signal over the samples since the last update) and its view, and sends them to every browser; a
+Every ``1 / UPDATE_HZ`` s the server takes the station's scope buckets (the envelope of every
+signal over the samples since the last update, one more bucket after each gap of lost samples:
+:class:`~hil.console.station.ScopeBuckets`) and its view, and sends them to every browser; a
 browser sends the operator's actions (``{"action": "power", "level": "high"}``...), applied to
 the station under its lock, refused with a message the page shows. Served on 127.0.0.1 only.
 """

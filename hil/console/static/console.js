@@ -1,11 +1,12 @@
 // The operator console's page: station panel, program, recording, meters, scope (uPlot).
-// The server sends, ~30 times a second, the min and max of every signal over the control samples
-// since the last update (so every sample reaches the screen as its bucket's envelope) and the
-// station's view; the page sends the operator's actions. SI arrives; kN, bar, mm are shown.
+// The server sends, ~30 times a second, the envelope of every signal over the control samples
+// since the last update (so every sample reaches the screen as its bucket's envelope; a new
+// bucket after samples the console lost) and the station's view; the page sends the operator's
+// actions. SI arrives; kN, bar, mm are shown.
 "use strict";
 
 const WINDOW_S = 10;               // the scope's visible time span
-const KEEP_POINTS = 20000;         // points kept per signal (2 per bucket)
+const KEEP_POINTS = 20000;         // points kept per signal (2 per bucket, 3 after a gap)
 const DEFAULT_SHOWN = ["f_ref", "f_feedback", "f_error"];
 const COLORS = {f_ref: "#1d3557", f_feedback: "#e63946", f_error: "#f4a261", u_v: "#2a9d8f", x_v: "#8ab17d",
                 p_a: "#6a4c93", p_b: "#1982c4", p_s: "#8d99ae", x_p: "#ff595e"};
