@@ -9,7 +9,11 @@ to the command's send) and reports it back to the handler (LoopTiming, loop heal
 Per sample, the command goes out first: the handler answers a sample with its ValveCommand
 alone, and the frames that follow it (power, statuses, timing) are sent right after, then the
 timer runs, in the period's slack. The timer (timeouts, idle status) also runs whenever no frame
-came for a poll interval, and at least once per period while other frames keep coming.
+came for a poll interval, and at least once per period while other frames keep coming. When the
+timer falls due as a frame comes in, the frames already queued behind it are taken first (up to
+``DRAIN_MAX_FRAMES``): a node that was itself held up (descheduled for a few ms) finds the samples
+that arrived meanwhile before it judges the sensor timeout, rather than blame the sensors for its
+own delay. Its late answers are counted as such (LoopTiming, loop health).
 
 Waiting in real time (the plant publishes on absolute deadlines, one period apart): after a
 sample is answered the node sleeps in the bus's wait until ``hot_margin_s`` before the next
@@ -51,6 +55,7 @@ from firmware_py.frame_io import FirmwareFrames
 HOT_MARGIN_S = 200e-6  # real time: poll without sleeping from this long before a sample is due ...
 HOT_AFTER_S = 300e-6  # ... until this long after it (the plant's jitter), then wait as usual
 DUE_CREEP_S = 5e-6  # per period: how fast the due-time estimate follows a later plant schedule
+DRAIN_MAX_FRAMES = 16  # queued frames taken before a due timer (a babbling bus cannot hold it off longer)
 
 
 class FirmwareNode:
@@ -111,21 +116,34 @@ class FirmwareNode:
                 msg = self._receive()
                 now = time.monotonic()
                 if msg is not None:
-                    out = frames.on_message(msg, now)
-                    if out:
-                        started = frames.sample_started_at
-                        if started is not None and out[0].arbitration_id in self._command_ids:
-                            self._answer(out, started, now)
-                            continue
-                        self.send(out)
-                if msg is None or now >= self._timer_due:
-                    self._timer(now)
+                    self._take(msg, now)
+                    if now < self._timer_due:  # (an answer runs the timer itself)
+                        continue
+                    for _ in range(DRAIN_MAX_FRAMES):  # the frames that queued while we were held up
+                        queued = None if self._stop else self.bus.recv(timeout=0.0)
+                        if queued is None:
+                            break
+                        now = time.monotonic()
+                        self._take(queued, now)
+                    if now < self._timer_due:
+                        continue
+                self._timer(now)
         except Exception as exc:  # a bug must still end in the safe state, and say so
             self.sup.fault(FaultCode.INTERNAL, f"internal error: {exc.__class__.__name__}: {exc}", time.monotonic())
             status = 1
         finally:
             self.send(self.frames.shutdown(time.monotonic()))
         return status
+
+    def _take(self, msg: can.Message, now: float) -> None:
+        """One received frame through the handler; its answer sent (a sample's: :meth:`_answer`)."""
+        out = self.frames.on_message(msg, now)
+        if out:
+            started = self.frames.sample_started_at
+            if started is not None and out[0].arbitration_id in self._command_ids:
+                self._answer(out, started, now)
+                return
+            self.send(out)
 
     def _answer(self, out: list[can.Message], started: float, now: float) -> None:
         """A sample's answer: the command out, its time taken, the frames that follow it, the

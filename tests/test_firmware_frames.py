@@ -630,6 +630,97 @@ def test_an_exception_in_the_handler_ends_in_the_safe_state_with_status_1(signal
     assert node.sup.first_out == FaultCode.INTERNAL and node.sup.trip_action == TripAction.INTERLOCK
 
 
+def test_a_node_held_up_takes_the_samples_that_queued_before_it_judges_the_sensor_timeout(signal_handlers, monkeypatch):
+    """Real time. The node is held up 6 ms in the handler of sample 20's first frame (descheduled,
+    say) while the sample's other frames queue in time. It must take them before its due timer
+    judges the sensor timeout (3 periods), not blame the sensors for its own delay: seen in CI, a
+    sensor_timeout with the samples 1.1 ms apart on the bus. The node's clock is a fake one here,
+    moved on by the bench, so that the test does not depend on this machine's timing."""
+    import firmware_py.node as node_module
+
+    clock = [1000.0]
+    monkeypatch.setattr(node_module, "time", SimpleNamespace(monotonic=lambda: clock[0], time=time.time))
+    channel = "firmware-held-up"
+    bus = can.Bus(interface="virtual", channel=channel)
+    node = FirmwareNode(bus, QUIET, mode="realtime", log=io.StringIO(), hot_margin_s=None)
+    first_id = node.frames.codec.frame_id(SensorHydraulic)
+    handler = node.frames.on_message
+
+    def held_up(msg, now):
+        if msg.arbitration_id == first_id and node.frames.last_index == 19:
+            clock[0] += 0.006  # the node is away 6 ms; the bench goes on sending
+            time.sleep(0.05)
+        return handler(msg, now)
+    node.frames.on_message = held_up
+
+    def script(peer: Peer):
+        peer.wait_for(lambda f: isinstance(f, ControllerStatus))  # the node is up
+        for enable in (False, True):
+            peer.bus.send(peer.codec.encode(BenchCommand(enable=enable, law="pi", hydraulic_request="high")))
+        for k in range(24):
+            clock[0] += 0.001  # one period per sample
+            for m in peer.codec.encode_sensors(transducer_sample(k, reading())):
+                peer.bus.send(m)
+            peer.wait_for(lambda f, k=k: isinstance(f, ValveCommand) and f.sample_index == k)
+        node.request_stop()
+
+    peer = Peer(channel, script)
+    peer.start()
+    try:
+        assert node.run() == 0
+        peer.join(10.0)
+    finally:
+        bus.shutdown()
+    assert peer.error is None, peer.error
+    assert node.sup.first_out == FaultCode.NONE, node.frames.log.getvalue()
+    assert node.frames.samples == 24 and node.frames.last_index == 23
+
+
+def test_a_babbling_bus_cannot_hold_off_the_sensor_timeout(signal_handlers, monkeypatch):
+    """The sensors fall silent while other frames flood in (each 0.1 ms apart on the node's fake
+    clock): the frames the node takes before a due timer are bounded, and the timeout trips."""
+    import firmware_py.node as node_module
+
+    clock = [1000.0]
+    monkeypatch.setattr(node_module, "time", SimpleNamespace(monotonic=lambda: clock[0], time=time.time))
+    channel = "firmware-babble"
+    bus = can.Bus(interface="virtual", channel=channel)
+    node = FirmwareNode(bus, QUIET, mode="realtime", log=io.StringIO(), hot_margin_s=None)
+    handler = node.frames.on_message
+
+    def timed(msg, now):
+        clock[0] += 1e-4  # each frame the node takes moves its clock on
+        return handler(msg, now)
+    node.frames.on_message = timed
+
+    def script(peer: Peer):
+        peer.wait_for(lambda f: isinstance(f, ControllerStatus))
+        for enable in (False, True):
+            peer.bus.send(peer.codec.encode(BenchCommand(enable=enable, law="pi", hydraulic_request="high")))
+        for k in range(20):
+            clock[0] += 0.001
+            for m in peer.codec.encode_sensors(transducer_sample(k, reading())):
+                peer.bus.send(m)
+            peer.wait_for(lambda f, k=k: isinstance(f, ValveCommand) and f.sample_index == k)
+        babble = peer.codec.encode(BenchReference(amplitude=1e3, frequency=1.0))
+        for _ in range(400):  # 40 ms of the node's clock, no sensor frame
+            peer.bus.send(babble)
+        peer.wait_for(lambda f: isinstance(f, ControllerStatus) and f.fault_code == FaultCode.SENSOR_TIMEOUT)
+        node.request_stop()
+
+    peer = Peer(channel, script)
+    peer.start()
+    try:
+        node.run()
+        peer.join(10.0)
+    finally:
+        bus.shutdown()
+    assert peer.error is None, peer.error
+    assert node.sup.first_out == FaultCode.SENSOR_TIMEOUT
+    (trip,) = [t for t in node.sup.trips if t.code == FaultCode.SENSOR_TIMEOUT]
+    assert "no valid sensor sample for 0.00" in trip.detail  # within a few ms of the silence, not after it
+
+
 # --- issue 13: the safety paths, pinned frame by frame ------------------------------------------------
 
 def _stamped(messages: list[can.Message], t0: float, step: float = 1e-4) -> list[can.Message]:
