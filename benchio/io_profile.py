@@ -228,18 +228,17 @@ def load_profile(path: Path | str) -> IOProfile:
                      echo=echo, frames=frames, velocity_filter_hz=v["derived.velocity_filter_hz"])
 
 
-# The bench DBC's frames a profile replaces (the transducers' and the valve driver's): a rig's own
-# frame may have one of their ids. Every other bench frame (the bench PC's, the firmware's statuses)
-# is on the same bus beside the rig's, and a rig frame with its id would be taken for it.
-BENCH_IO_FRAMES = ("SensorHydraulic", "SensorMotion", "SensorForce", "ValveCommand")
-
-
 def _check_no_bench_id(path: Path, db, inputs: dict, status: dict, valve: SignalRef, enable: SignalRef,
                        echo: SignalRef | None, mode: str, closing: str | None) -> None:
-    """ProfileError, naming the key, if a frame of the rig has the id of a bench PC or status frame."""
-    from dbc.database import load_database
+    """ProfileError, naming the key, if a frame of the rig has the id of a bench PC or status frame.
+    The bench DBC's I/O frames (dbc.frames.BENCH_IO_FRAME_TYPES) are the ones a profile replaces,
+    and a rig frame may have their ids; every other bench frame is on the same bus beside the rig's,
+    and a rig frame with its id would be taken for it."""
+    from dbc.codec import BenchCodec
+    from dbc.frames import BENCH_IO_FRAME_TYPES
 
-    bench = {m.frame_id: m.name for m in load_database().messages if m.name not in BENCH_IO_FRAMES}
+    codec = BenchCodec()  # the bench DBC, as loaded once per process
+    bench = set(codec.frame_ids()) - {codec.frame_id(t) for t in BENCH_IO_FRAME_TYPES}
     keys = [(f"inputs.{name}", ref.message) for name, ref in inputs.items()]
     keys += [(f"status.{name}", ref.message) for name, ref in status.items()]
     keys += [("valve.command", valve.message), ("valve.enable", enable.message)]
@@ -249,7 +248,7 @@ def _check_no_bench_id(path: Path, db, inputs: dict, status: dict, valve: Signal
         frame_id = db.get_message_by_name(message).frame_id
         if frame_id in bench:
             raise ProfileError(path, key, f"its frame {message} has id 0x{frame_id:03X}, the id of the bench DBC's "
-                                          f"{bench[frame_id]} (a bench PC or status frame on the same bus)")
+                                          f"{codec.frame_name(frame_id)} (a bench PC or status frame on the same bus)")
 
 
 def _valve_factor(path: Path, db, valve: SignalRef, full_scale: str) -> float:

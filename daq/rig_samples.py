@@ -36,7 +36,7 @@ import can
 
 from benchio.io_profile import IOProfile
 from dbc import BenchCodec, FrameError, TransducerSample, ValveCommand
-from dbc.frames import SAMPLE_INDEX_MODULO, SensorForce, SensorHydraulic, SensorMotion
+from dbc.frames import BENCH_IO_FRAME_TYPES, SAMPLE_INDEX_MODULO
 from dbc.rig_codec import RigCodec
 from firmware_py.profile_frames import DerivedVelocity
 
@@ -62,7 +62,7 @@ class RigSampleReader:
     def __init__(self, profile: IOProfile, *, dt: float, lockstep: bool):
         self.codec = RigCodec(profile)
         bench = BenchCodec()
-        self._bench_io = {bench.frame_id(t) for t in (SensorHydraulic, SensorMotion, SensorForce, ValveCommand)}
+        self._bench_io = {bench.frame_id(t) for t in BENCH_IO_FRAME_TYPES}
         self._driver_ids = {self.codec.valve_id, self.codec.enable_id}
         self._on_sync = profile.closed_by == "sync"
         self._closing = profile.closing

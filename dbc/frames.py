@@ -235,3 +235,4 @@ FRAME_TYPES = (ValveCommand, SensorHydraulic, SensorMotion, SensorForce, Hydraul
                ControllerStatus, SupervisorStatus, LoopTiming, LawAdaptation, AmplitudeControl, ProgramStatus,
                BenchCommand, BenchReference)
 SENSOR_FRAME_TYPES = (SensorHydraulic, SensorMotion, SensorForce)
+BENCH_IO_FRAME_TYPES = (*SENSOR_FRAME_TYPES, ValveCommand)  # the bench's I/O, which a rig's I/O profile replaces

@@ -27,7 +27,7 @@ import can
 
 from benchio.io_profile import IOProfile
 from dbc import FrameError, ValveCommand
-from dbc.frames import SAMPLE_INDEX_MODULO
+from dbc.frames import BENCH_IO_FRAME_TYPES, SAMPLE_INDEX_MODULO
 from dbc.rig_codec import RigCodec
 from firmware_py.controller_config import ControllerConfig
 from firmware_py.detectors import SENSOR_NAMES, mask
@@ -81,7 +81,7 @@ class ProfileFrames(FirmwareFrames):
         # works on these: the rig's transducer frames in place of the bench DBC's sensor frames.
         self._frame_sensors = {fid: mask(*(i.reading for i in f.inputs)) for fid, f in self.rig.inputs.items()}
         self._sensor_ids = set(self._frame_sensors)
-        self._foreign_ids = set(self._sensor_path) | {self.codec.frame_id(ValveCommand)}
+        self._foreign_ids = {self.codec.frame_id(t) for t in BENCH_IO_FRAME_TYPES}
         self._foreign_ids |= {self.rig.valve_id, self.rig.enable_id} | ({self.rig.sync_id} - {None})
         self._sensor_path = {}  # (a rig frame never has a bench PC or status frame's id: load_profile checks)
 

@@ -62,11 +62,12 @@ def run(args: argparse.Namespace) -> int:
         config = controller_config_for(scenario, supply_pa=supply)
     except (BenchFileError, ConfigError) as exc:
         return _fail(str(exc))
+    profile = None
     if args.profile:  # a broken profile: one line naming the key, status 2 (as every CLI)
         from benchio.io_profile import ProfileError, load_profile
 
         try:
-            load_profile(args.profile)
+            profile = load_profile(args.profile)
         except ProfileError as exc:
             return _fail(str(exc))
     out = Path(args.out)
@@ -74,8 +75,8 @@ def run(args: argparse.Namespace) -> int:
           + (f"; plant {', '.join(f'{n} x{f:g}' for n, f in factors.items())}" if factors else ""))
     try:
         out.mkdir(parents=True, exist_ok=True)
-        record = (_on_bus(args, scenario, supply, config, out) if args.bus
-                  else _in_process(args, scenario, supply))
+        record = (_on_bus(args, scenario, supply, config, out, profile) if args.bus
+                  else _in_process(scenario, supply, profile))
         ident = identify(record, config)
     except (IdentificationError, _Aborted) as exc:
         return _fail(f"identification aborted: {exc}", 1)
@@ -127,16 +128,11 @@ def feed_forward_before_and_after(ident, factors: dict[str, float], supply_pa: f
                  for s in (scenario, told))
 
 
-def _in_process(args, scenario, supply):
+def _in_process(scenario, supply, profile):
     from hil.identification import CommissioningRecord, readings_derived_by
     from hil.in_process import run_scenario
     from dbc.vocabulary import BenchState
 
-    profile = None
-    if args.profile:
-        from benchio.io_profile import load_profile
-
-        profile = load_profile(args.profile)
     run = run_scenario(scenario, supply_pa=supply, profile=profile)
     if run.first_out.name != "NONE":
         trip = run.trips[0]
@@ -147,7 +143,7 @@ def _in_process(args, scenario, supply):
     return CommissioningRecord.of_run(run, start=int(active[0]), derived=readings_derived_by(profile))
 
 
-def _on_bus(args, scenario, supply, config, out: Path):
+def _on_bus(args, scenario, supply, config, out: Path, profile):
     from daq.hdf5_recording import read_recording
     from hil.bus_run import RunError, run_on_bus
     from hil.identification import CommissioningRecord, readings_derived_by
@@ -168,11 +164,6 @@ def _on_bus(args, scenario, supply, config, out: Path):
     states = recording["events"]
     active_at = [int(kk) for kk, s in zip(states["k"], states["state"]) if int(s) == 4]
     start = int(np.searchsorted(k, active_at[0])) if active_at else 0
-    profile = None
-    if args.profile:
-        from benchio.io_profile import load_profile
-
-        profile = load_profile(args.profile)
     return CommissioningRecord.of_recording(recording, dt=config.dt, derived=readings_derived_by(profile)).from_sample(start)
 
 
